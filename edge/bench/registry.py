@@ -1,0 +1,119 @@
+"""The benchmark registry.
+
+A benchmark is a function with no arguments that returns a :class:`BenchReport`. It is registered with
+``@register("group.name")`` in a module named ``bench_*.py`` anywhere under the packages ``edge``,
+``drivers``, ``services`` or ``tools``; :func:`all_benchmarks` imports those modules. Every report carries
+the measured samples' median and p95 and the same statistics for a baseline run in the same process, so a
+figure is always read as a ratio (machines are noisy; tests never assert timings).
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+BenchFn = Callable[[], "BenchReport"]
+
+_REGISTRY: dict[str, BenchFn] = {}
+_PACKAGES = ("edge", "drivers", "services", "tools")
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Summary of repeated timings, in seconds (or in ``unit`` when the benchmark says so)."""
+
+    median: float
+    p95: float
+    n: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {"median": self.median, "p95": self.p95, "n": self.n}
+
+
+@dataclass
+class BenchReport:
+    """One benchmark's result: the measured figure, its baseline and their ratio."""
+
+    name: str
+    what: str
+    measured: Stats
+    baseline_name: str
+    baseline: Stats
+    unit: str = "s"
+    figures: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ratio(self) -> float:
+        """measured median / baseline median (below 1: faster or cheaper than the baseline)."""
+        if self.baseline.median == 0:
+            return float("inf")
+        return self.measured.median / self.baseline.median
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "what": self.what,
+            "unit": self.unit,
+            "measured": self.measured.as_dict(),
+            "baseline_name": self.baseline_name,
+            "baseline": self.baseline.as_dict(),
+            "ratio": self.ratio,
+            "figures": self.figures,
+        }
+
+
+def stats(samples: list[float] | np.ndarray) -> Stats:
+    """Median and 95th percentile of samples."""
+    arr = np.asarray(samples, dtype=float)
+    if arr.size == 0:
+        raise ValueError("stats() needs at least one sample")
+    return Stats(median=float(np.median(arr)), p95=float(np.percentile(arr, 95)), n=int(arr.size))
+
+
+def measure(fn: Callable[[], object], repeat: int = 20, warmup: int = 2) -> Stats:
+    """Time ``fn`` ``repeat`` times (after ``warmup`` calls) with a monotonic clock."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return stats(samples)
+
+
+def constant(value: float) -> Stats:
+    """A fixed budget (e.g. the 100 ms sweep period) used as a baseline."""
+    return Stats(median=value, p95=value, n=1)
+
+
+def register(name: str) -> Callable[[BenchFn], BenchFn]:
+    """Decorator adding a benchmark to the registry under ``name`` (unique)."""
+
+    def deco(fn: BenchFn) -> BenchFn:
+        if name in _REGISTRY and _REGISTRY[name] is not fn:
+            raise ValueError(f"benchmark {name!r} registered twice")
+        _REGISTRY[name] = fn
+        return fn
+
+    return deco
+
+
+def _discover() -> None:
+    for pkg_name in _PACKAGES:
+        pkg = importlib.import_module(pkg_name)
+        for info in pkgutil.walk_packages(pkg.__path__, prefix=pkg_name + "."):
+            if info.name.rsplit(".", 1)[-1].startswith("bench_"):
+                importlib.import_module(info.name)
+
+
+def all_benchmarks() -> dict[str, BenchFn]:
+    """Every registered benchmark, by name, sorted."""
+    _discover()
+    return dict(sorted(_REGISTRY.items()))

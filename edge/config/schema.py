@@ -1,0 +1,210 @@
+"""The vehicle config: one TOML file describing the whole vehicle, as typed structs.
+
+Every struct forbids unknown keys. Sensor and endpoint fields have no defaults: a config names them or it is
+invalid. Tuning values (thresholds, rates) may have defaults, which `pothole config show` prints.
+Units are SI (metres, seconds, degrees for angles in the file, as installers measure them).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import msgspec
+
+
+class Section(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """Base of every config table."""
+
+
+class Extrinsic(Section):
+    """Sensor pose in the vehicle frame (x forward, y left, z up; origin on the ground under the rear axle).
+
+    rpy_deg: roll, pitch, yaw in degrees applied as R = Rz(yaw) Ry(pitch) Rx(roll); pitch positive = nose down.
+    """
+
+    xyz_m: tuple[float, float, float]
+    rpy_deg: tuple[float, float, float]
+
+
+class Record(Section):
+    """Raw-input recording: files rotate at max_bytes, the oldest deleted beyond max_files."""
+
+    dir: str
+    max_bytes: int = 256 * 1024 * 1024
+    max_files: int = 20
+
+
+class VehicleInfo(Section):
+    id: str
+    description: str = ""
+
+
+class BusConfig(Section):
+    """Zenoh: peer mode, multicast scouting off, every process listening on its own loopback endpoint.
+
+    endpoints maps a process name (e.g. "driver-gps-main") to the endpoint it listens on; every process
+    connects to all of them, so any subset of processes finds the others without a router.
+    """
+
+    endpoints: dict[str, str]
+    shared_memory: bool = False
+    shm_pool_bytes: int = 64 * 1024 * 1024
+
+
+class LidarConfig(Section):
+    model: Literal["VLP-16", "VLP-32C", "HDL-32E"]
+    host: str
+    data_port: int
+    position_port: int
+    sensor_subnet: str
+    extrinsic: Extrinsic
+    cut_angle_deg: float = 0.0
+    rcvbuf_bytes: int = 8 * 1024 * 1024
+    min_range_m: float = 0.5
+    max_range_m: float = 120.0
+    record: Record | None = None
+
+
+class Intrinsics(Section):
+    """Pinhole camera matrix and OpenCV distortion (k1, k2, p1, p2, k3)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class CameraConfig(Section):
+    """source: a V4L2 index ("0") or path (/dev/video0), a GStreamer pipeline ("gst:..."), an RTSP/HTTP URL
+    or a video file (a file with a ".stamps.csv" sidecar is paced by it)."""
+
+    source: str
+    width: int
+    height: int
+    fps: float
+    intrinsics: Intrinsics
+    extrinsic: Extrinsic
+    encoding: Literal["bgr8", "jpeg"] = "bgr8"
+    jpeg_quality: int = 90
+    reconnect_max_s: float = 5.0
+    record: Record | None = None
+
+
+class GnssConfig(Section):
+    """port: any pyserial URL (/dev/ttyUSB0, socket://host:port, rfc2217://..., a pty path) or gpsd://host:port."""
+
+    port: str
+    baudrate: int
+    antenna: Extrinsic
+    pps: str = ""  # a PPS source (/dev/pps0) or "" when none is wired
+    require_checksum: bool = True
+    reconnect_max_s: float = 5.0
+    record: Record | None = None
+
+
+class CanTransmit(Section):
+    """The bus on which alerts go out to the driver display (only when configured)."""
+
+    interface: str
+    channel: str
+    bitrate: int
+    frame: Literal["car", "j1939"]
+
+
+class CanConfig(Section):
+    interface: str
+    channel: str
+    bitrate: int
+    protocol: Literal["toyota", "j1939"]
+    dbc: str  # a path, or "builtin:toyota" / "builtin:j1939" for the DBCs shipped with the project
+    listen_only: bool = True
+    j1939_source_address: int | None = None
+    decimation: int = 1
+    slcan_open_delay_s: float = 2.0
+    transmit: CanTransmit | None = None
+    reconnect_max_s: float = 5.0
+    record: Record | None = None
+
+
+class DetectorConfig(Section):
+    enabled: bool = False
+    model: str = ""
+    camera: str = "front"
+    input_size: int = 320
+    confidence: float = 0.25
+    iou: float = 0.45
+    every_k: int = 1
+
+
+class FusionConfig(Section):
+    enabled: bool = True
+    lidar: str = "roof"
+    camera: str = "front"
+    map_length_m: float = 40.0
+    cell_m: float = 0.05
+    min_depth_m: float = 0.012
+
+
+class MonoConfig(Section):
+    enabled: bool = True
+    camera: str = "front"
+    depth: Literal["motion", "onnx", "stereo"] = "motion"
+    depth_model: str = ""
+    # wireframe severity (Suresh Kumar et al.)
+    lambda_sigma: float = 1.0
+    delta_px: float = 3.0
+    alpha_deg: float = 30.0
+    w_depth: float = 0.4
+    w_variance: float = 0.2
+    w_area: float = 0.2
+    w_contour: float = 0.2
+    eta1: float = 0.33
+    eta2: float = 0.66
+
+
+class TrackerConfig(Section):
+    alert_min_severity: Literal["low", "moderate", "high"] = "moderate"
+    alert_horizon_s: float = 8.0
+    gate_m: float = 1.5
+    repaired_after_passes: int = 3
+
+
+class QueueConfig(Section):
+    path: str
+    evidence_max_bytes: int = 512 * 1024 * 1024
+
+
+class SyncTarget(Section):
+    url: str
+    batch: int = 500
+
+
+class SyncConfig(Section):
+    targets: list[SyncTarget] = []
+    merge_gate_m: float = 1.5
+
+
+class SimConfig(Section):
+    """Where `pothole sim play` creates its pseudo-terminals and files (only the simulated vehicle has this)."""
+
+    run_dir: str
+
+
+class Config(Section):
+    """The whole vehicle."""
+
+    schema: int
+    vehicle: VehicleInfo
+    bus: BusConfig
+    queue: QueueConfig
+    lidar: dict[str, LidarConfig] = {}
+    camera: dict[str, CameraConfig] = {}
+    gnss: dict[str, GnssConfig] = {}
+    can: dict[str, CanConfig] = {}
+    detector: DetectorConfig = msgspec.field(default_factory=DetectorConfig)
+    fusion: FusionConfig = msgspec.field(default_factory=FusionConfig)
+    mono: MonoConfig = msgspec.field(default_factory=MonoConfig)
+    tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
+    sync: SyncConfig = msgspec.field(default_factory=SyncConfig)
+    sim: SimConfig | None = None

@@ -1,0 +1,98 @@
+"""Checks across a typed config: names that must refer to something, ranges, process endpoints."""
+
+from __future__ import annotations
+
+import ipaddress
+
+from edge.config.schema import Config
+from edge.config.validate import Problem
+
+
+def process_names(cfg: Config) -> list[str]:
+    """Every long-running process this vehicle runs, by the name it holds on the bus."""
+    names = [f"driver-velodyne-{n}" for n in cfg.lidar]
+    names += [f"driver-camera-{n}" for n in cfg.camera]
+    names += [f"driver-gps-{n}" for n in cfg.gnss]
+    names += [f"driver-can-{n}" for n in cfg.can]
+    if cfg.detector.enabled:
+        names.append("service-detector")
+    if cfg.fusion.enabled:
+        names.append("service-fusion")
+    if cfg.mono.enabled:
+        names.append("service-mono")
+    names.append("service-tracker")
+    return names
+
+
+def _port(value: int, key: str, out: list[Problem]) -> None:
+    if not 1 <= value <= 65535:
+        out.append(Problem(key, f"port {value} is outside 1..65535"))
+
+
+def _positive(value: float, key: str, out: list[Problem]) -> None:
+    if not value > 0:
+        out.append(Problem(key, f"must be > 0, got {value}"))
+
+
+def check_semantics(cfg: Config) -> list[Problem]:
+    out: list[Problem] = []
+    if cfg.schema != 1:
+        out.append(Problem("schema", f"unsupported config schema {cfg.schema} (this software reads 1)"))
+    if not cfg.vehicle.id or "/" in cfg.vehicle.id or "*" in cfg.vehicle.id:
+        out.append(Problem("vehicle.id", "must be a non-empty name without '/' or '*' (it is part of key expressions)"))
+    for proc in process_names(cfg):
+        if proc not in cfg.bus.endpoints:
+            out.append(Problem(f"bus.endpoints.{proc}", "missing: every process needs its own listen endpoint"))
+    seen: dict[str, str] = {}
+    for proc, ep in cfg.bus.endpoints.items():
+        if not ep.startswith(("tcp/", "udp/", "unixsock-stream/", "tls/", "quic/")):
+            out.append(Problem(f"bus.endpoints.{proc}", f"not a Zenoh endpoint: {ep!r} (e.g. tcp/127.0.0.1:7451)"))
+        if ep in seen:
+            out.append(Problem(f"bus.endpoints.{proc}", f"same endpoint as {seen[ep]}: {ep}"))
+        seen[ep] = proc
+    for name, lidar in cfg.lidar.items():
+        _port(lidar.data_port, f"lidar.{name}.data_port", out)
+        _port(lidar.position_port, f"lidar.{name}.position_port", out)
+        try:
+            ipaddress.ip_network(lidar.sensor_subnet, strict=False)
+        except ValueError:
+            out.append(Problem(f"lidar.{name}.sensor_subnet", f"not an IP network: {lidar.sensor_subnet!r}"))
+        if not 0 <= lidar.cut_angle_deg < 360:
+            out.append(Problem(f"lidar.{name}.cut_angle_deg", "must be in [0, 360)"))
+    for name, cam in cfg.camera.items():
+        _positive(cam.width, f"camera.{name}.width", out)
+        _positive(cam.height, f"camera.{name}.height", out)
+        _positive(cam.fps, f"camera.{name}.fps", out)
+        _positive(cam.intrinsics.fx, f"camera.{name}.intrinsics.fx", out)
+        _positive(cam.intrinsics.fy, f"camera.{name}.intrinsics.fy", out)
+        if not 1 <= cam.jpeg_quality <= 100:
+            out.append(Problem(f"camera.{name}.jpeg_quality", "must be in 1..100"))
+    for name, g in cfg.gnss.items():
+        _positive(g.baudrate, f"gnss.{name}.baudrate", out)
+    for name, c in cfg.can.items():
+        _positive(c.bitrate, f"can.{name}.bitrate", out)
+        if c.decimation < 1:
+            out.append(Problem(f"can.{name}.decimation", "must be >= 1"))
+        if c.protocol == "j1939" and c.j1939_source_address is None:
+            out.append(Problem(f"can.{name}.j1939_source_address", "required when protocol is j1939"))
+    if cfg.detector.enabled:
+        if not cfg.detector.model:
+            out.append(Problem("detector.model", "required when detector.enabled is true"))
+        if cfg.detector.camera not in cfg.camera:
+            out.append(Problem("detector.camera", f"no camera named {cfg.detector.camera!r}"))
+    if cfg.fusion.enabled:
+        if cfg.fusion.lidar not in cfg.lidar:
+            out.append(Problem("fusion.lidar", f"no lidar named {cfg.fusion.lidar!r}"))
+        if cfg.fusion.camera and cfg.fusion.camera not in cfg.camera:
+            out.append(Problem("fusion.camera", f"no camera named {cfg.fusion.camera!r}"))
+    if cfg.mono.enabled:
+        if cfg.mono.camera not in cfg.camera:
+            out.append(Problem("mono.camera", f"no camera named {cfg.mono.camera!r}"))
+        weights = cfg.mono.w_depth + cfg.mono.w_variance + cfg.mono.w_area + cfg.mono.w_contour
+        if abs(weights - 1.0) > 1e-6:
+            out.append(Problem("mono.w_depth", f"the four severity weights must sum to 1, they sum to {weights:g}"))
+        if not 0 < cfg.mono.eta1 < cfg.mono.eta2:
+            out.append(Problem("mono.eta1", "thresholds must satisfy 0 < eta1 < eta2"))
+        if cfg.mono.depth == "onnx" and not cfg.mono.depth_model:
+            out.append(Problem("mono.depth_model", "required when mono.depth is 'onnx'"))
+    return out

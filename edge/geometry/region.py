@@ -1,0 +1,77 @@
+"""Seeds and region growing on a depth grid (depth = distance below the road plane, NaN = unknown).
+
+A region grows from its seed over 4-connected cells while the depth stays above ``threshold``
+(Pan et al. grow from the lowest point until the distance to the plane vanishes). Several seeds -
+every local depth maximum deeper than ``seed_depth`` - give several potholes in one grid; seeds that
+grow into the same region give one pothole.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from edge.geometry.errors import GeometryError
+
+FOUR = ndimage.generate_binary_structure(2, 1)
+
+
+def smooth_depth(depth: np.ndarray, weights: np.ndarray | None = None, *, size: int = 3) -> np.ndarray:
+    """Normalised box smoothing of a depth grid (NaN cells carry no weight; result NaN where no support)."""
+    d = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(d)
+    w = valid.astype(np.float64) if weights is None else np.where(valid, np.asarray(weights, dtype=np.float64), 0.0)
+    num = cv2.boxFilter(np.where(valid, d, 0.0) * w, -1, (size, size), normalize=False,
+                        borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(w, -1, (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    out = np.full(d.shape, np.nan)
+    ok = (den > 0) & valid
+    out[ok] = num[ok] / den[ok]
+    return out
+
+
+def find_seeds(depth: np.ndarray, *, seed_depth: float, weights: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """Local maxima of the (3 x 3 smoothed) depth deeper than ``seed_depth``, deepest first."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim != 2:
+        raise GeometryError(f"depth grid must be 2-D; got shape {d.shape}")
+    sm = smooth_depth(d, weights)
+    filled = np.where(np.isfinite(sm), sm, -np.inf)
+    local_max = filled >= ndimage.maximum_filter(filled, size=3, mode="constant", cval=-np.inf)
+    cand = local_max & (filled > seed_depth)
+    ii, jj = np.nonzero(cand)
+    order = np.argsort(-filled[ii, jj], kind="stable")
+    return [(int(ii[k]), int(jj[k])) for k in order]
+
+
+def grow_region(depth: np.ndarray, seed: tuple[int, int], *, threshold: float) -> np.ndarray:
+    """Cells 4-connected to ``seed`` whose depth exceeds ``threshold`` (empty if the seed itself does not)."""
+    d = np.asarray(depth, dtype=np.float64)
+    i, j = seed
+    if not (0 <= i < d.shape[0] and 0 <= j < d.shape[1]):
+        raise GeometryError(f"seed {seed} lies outside the {d.shape} grid")
+    above = np.isfinite(d) & (d > threshold)
+    if not above[i, j]:
+        return np.zeros(d.shape, dtype=bool)
+    labels, _ = ndimage.label(above, structure=FOUR)
+    return np.asarray(labels == labels[i, j])
+
+
+def grow_regions(
+    depth: np.ndarray, seeds: list[tuple[int, int]], *, threshold: float, min_cells: int = 1
+) -> list[tuple[tuple[int, int], np.ndarray]]:
+    """One region per distinct grown component (in seed order), each as (seed, mask)."""
+    d = np.asarray(depth, dtype=np.float64)
+    above = np.isfinite(d) & (d > threshold)
+    labels, _ = ndimage.label(above, structure=FOUR)
+    out: list[tuple[tuple[int, int], np.ndarray]] = []
+    seen: set[int] = set()
+    sizes = np.bincount(labels.ravel())
+    for seed in seeds:
+        lab = int(labels[seed])
+        if lab == 0 or lab in seen or sizes[lab] < min_cells:
+            continue
+        seen.add(lab)
+        out.append((seed, np.asarray(labels == lab)))
+    return out

@@ -1,0 +1,53 @@
+"""Messages published by the analysis services: detector boxes and pothole observations."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from edge.messages.base import Array, Message
+
+
+class DetectionBoxes(Message, tag="DetectionBoxes"):
+    """Detector output for one frame; stamp_ns and frame_seq are the frame's.
+
+    boxes: (K, 4) float32 x1, y1, x2, y2 in frame pixels; scores: (K,) float32; classes: (K,) int32.
+    """
+
+    frame_seq: int
+    width: int
+    height: int
+    boxes: Array
+    scores: Array
+    classes: Array
+    model: str = ""
+    skipped_frames: int = 0
+
+
+class Observation(Message, tag="Observation"):
+    """One pipeline's view of one pothole at stamp_ns, in the vehicle frame (x forward, y left, z up)."""
+
+    pipeline: Literal["fusion", "mono"]
+    track_id: int  # the pipeline's own id for this candidate (stable across its provisional/final updates)
+    status: Literal["provisional", "final"]
+    method: str  # e.g. "profile", "profile+box", "box-kmeans", "camera-only", "wireframe-motion"
+    position_m: tuple[float, float, float]
+    position_sigma_m: float
+    outline_m: Array  # (K, 2) float32 vehicle-frame x, y
+    depth_kind: Literal["metric", "relative"] = "metric"
+    depth_max_m: float | None = None
+    depth_mean_m: float | None = None
+    area_m2: float | None = None
+    volume_m3: float | None = None
+    length_m: float | None = None
+    width_m: float | None = None
+    severity_fhwa: str | None = None
+    severity_astm: str | None = None
+    score: float | None = None
+    score_class: str | None = None
+    confidence: float = 0.0
+    coverage: float = 0.0
+    evidence_jpeg: bytes | None = None
+    wireframe_nodes: Array | None = None  # (V, 2) float32 pixels
+    wireframe_edges: Array | None = None  # (E, 2) int32 node indices
+    newest_sweep_stamp_ns: int | None = None
+    newest_frame_stamp_ns: int | None = None
