@@ -22,6 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "health": ("edge.cli.cmd_health", "live table of every process's health and liveliness"),
     "echo": ("edge.cli.cmd_echo", "print decoded messages on a key expression as JSON lines"),
     "bench": ("edge.cli.cmd_bench", "run the registered benchmarks"),
+    "measure": ("tools.measure", "measure potholes in a point cloud file (3D-profile method)"),
+    "replay": ("edge.cli.cmd_replay", "replay a recording (pcap, nmea, can) into the real interfaces"),
     "demo": ("edge.cli.cmd_demo", "run the simulated vehicle end to end and print the report"),
 }
 
@@ -57,11 +59,35 @@ def build_parser(command: str | None = None) -> tuple[argparse.ArgumentParser, C
     return parser, module
 
 
+_GLOBAL_OPTIONS = ("--config", "--log-level")
+
+
+def split_global_options(argv: list[str]) -> tuple[list[str], dict[str, str]]:
+    """Take ``--config FILE`` and ``--log-level L`` from anywhere in argv (nested subcommands included)."""
+    rest: list[str] = []
+    found: dict[str, str] = {}
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        name, eq, value = a.partition("=")
+        if name in _GLOBAL_OPTIONS and eq:
+            found[name] = value
+        elif a in _GLOBAL_OPTIONS and i + 1 < len(argv):
+            found[a] = argv[i + 1]
+            i += 1
+        else:
+            rest.append(a)
+        i += 1
+    return rest, found
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv, options = split_global_options(list(sys.argv[1:] if argv is None else argv))
     command = next((a for a in argv if not a.startswith("-")), None)
     parser, module = build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(argv)
+    args.config = options.get("--config", args.config)
+    args.log_level = options.get("--log-level", args.log_level)
     if module is None:  # pragma: no cover - argparse exits first
         parser.error(f"unknown command {args.command!r}")
     return module.run(args)

@@ -89,6 +89,12 @@ class CameraConfig(Section):
     jpeg_quality: int = 90
     reconnect_max_s: float = 5.0
     record: Record | None = None
+    # sidecar playback (docs/camera.md): the UTC ns a relative sidecar is rebased to when --epoch-ns is not
+    # given, and the clock such a rebased stamp is then said to come from ("host" for `sim play`)
+    playback_epoch_ns: int | None = None
+    playback_clock: Literal["gnss", "host", "device"] = "host"
+    record_codec: Literal["MJPG", "FFV1"] = "MJPG"  # FFV1 is lossless (bigger, slower); MJPG is JPEG per frame
+    record_queue_frames: int = 8  # frames waiting for the recorder before new ones are dropped (never blocks)
 
 
 class GnssConfig(Section):
@@ -110,6 +116,7 @@ class CanTransmit(Section):
     channel: str
     bitrate: int
     frame: Literal["car", "j1939"]
+    j1939_source_address: int | None = None  # this node's source address; required when frame is "j1939"
 
 
 class CanConfig(Section):
@@ -122,6 +129,8 @@ class CanConfig(Section):
     j1939_source_address: int | None = None
     decimation: int = 1
     slcan_open_delay_s: float = 2.0
+    toyota_speed: Literal["SPEED", "WHEEL_SPEEDS"] = "SPEED"  # which Toyota message the published speed comes from
+    yaw_max_age_s: float = 0.5  # a yaw rate older than this is not attached to a speed sample
     transmit: CanTransmit | None = None
     reconnect_max_s: float = 5.0
     record: Record | None = None

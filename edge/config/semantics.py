@@ -75,6 +75,14 @@ def check_semantics(cfg: Config) -> list[Problem]:
             out.append(Problem(f"can.{name}.decimation", "must be >= 1"))
         if c.protocol == "j1939" and c.j1939_source_address is None:
             out.append(Problem(f"can.{name}.j1939_source_address", "required when protocol is j1939"))
+        if c.j1939_source_address is not None and not 0 <= c.j1939_source_address <= 253:
+            out.append(Problem(f"can.{name}.j1939_source_address", "must be in 0..253"))
+        if c.transmit is not None and c.transmit.frame == "j1939":
+            sa = c.transmit.j1939_source_address
+            if sa is None or not 0 <= sa <= 253:
+                out.append(Problem(f"can.{name}.transmit.j1939_source_address", "required (0..253) for j1939 frames"))
+        if c.transmit is not None and (c.transmit.interface, c.transmit.channel) == (c.interface, c.channel):
+            out.append(Problem(f"can.{name}.transmit.channel", "must be another bus than the one read (listen-only)"))
     if cfg.detector.enabled:
         if not cfg.detector.model:
             out.append(Problem("detector.model", "required when detector.enabled is true"))

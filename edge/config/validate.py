@@ -68,7 +68,11 @@ def check_value(t: mi.Type, value: Any, path: str, out: list[Problem]) -> None:
             if not sub:
                 return
             trials.append(sub)
-        out.extend(min(trials, key=len))
+        best = trials[0]
+        for trial in trials[1:]:
+            if len(trial) < len(best):
+                best = trial
+        out.extend(best)
         return
     if isinstance(t, mi.AnyType):
         return

@@ -8,10 +8,9 @@ noise averages over many points, and the quadratic term keeps a bowl's curvature
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
-
-from edge.geometry.region import smooth_depth
 
 
 def _quad_design(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
@@ -43,30 +42,34 @@ def max_depth_grid(
 ) -> tuple[float, tuple[int, int]]:
     """Robust maximum depth of a region of a depth grid (cells weighted by their point count).
 
-    Returns (depth, cell where it is). The locating window holds about ``min_points / 4`` points and
-    the fit uses the region cells nearest to it holding about ``min_points`` points.
+    A square window holding about ``min_points`` points slides over the region; among the windows
+    mostly inside it (support >= 60 % of the target, else the best supported), the deepest by weighted
+    mean is picked and the depth is the trimmed quadratic fit to that window's cells, read at its
+    centre. Returns (depth, centre cell).
     """
     m = mask & np.isfinite(depth)
-    w_all = np.where(m, np.maximum(count, 1), 0).astype(np.float64)
-    total = float(w_all.sum())
-    if total == 0:
+    if not m.any():
         return float("nan"), (0, 0)
+    w_all = np.where(m, np.maximum(count, 1), 0).astype(np.float64)
     per_cell = float(np.median(w_all[m]))
-    half = int(np.clip(np.ceil(0.5 * (np.sqrt(max(min_points / 4.0, 1.0) / per_cell) - 1)), 0, 50))
-    d_m = np.where(m, depth, np.nan)
-    sm = smooth_depth(d_m, w_all, size=2 * half + 1) if half > 0 else d_m
-    sm = np.where(m, sm, -np.inf)
-    flat = int(np.argmax(sm))
-    ci, cj = divmod(flat, depth.shape[1])
-    ii, jj = np.nonzero(m)
-    r2 = (ii - ci) ** 2 + (jj - cj) ** 2
-    order = np.argsort(r2, kind="stable")
-    csum = np.cumsum(w_all[ii[order], jj[order]])
-    k = int(np.searchsorted(csum, min_points)) + 1
-    sel = order[: max(k, 1)]
-    dx = (ii[sel] - ci).astype(np.float64) * step
-    dy = (jj[sel] - cj).astype(np.float64) * step
-    val = quadratic_value_at_origin(dx, dy, depth[ii[sel], jj[sel]], w_all[ii[sel], jj[sel]])
+    half = int(np.clip(np.ceil(0.5 * (np.sqrt(max(min_points, 1) / per_cell) - 1)), 0, 50))
+    size = 2 * half + 1
+    d_m = np.where(m, depth, 0.0)
+    num = cv2.boxFilter(d_m * w_all, -1, (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(w_all, -1, (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    den_m = np.where(m, den, 0.0)
+    need = min(0.6 * min_points, 0.6 * float(den_m.max()))
+    cand = m & (den_m >= need)
+    sm = np.full(depth.shape, -np.inf)
+    sm[cand] = num[cand] / den[cand]
+    ci, cj = divmod(int(np.argmax(sm)), depth.shape[1])
+    i0, i1 = max(ci - half, 0), min(ci + half + 1, depth.shape[0])
+    j0, j1 = max(cj - half, 0), min(cj + half + 1, depth.shape[1])
+    wi, wj = np.nonzero(m[i0:i1, j0:j1])
+    wi, wj = wi + i0, wj + j0
+    dx = (wi - ci).astype(np.float64) * step
+    dy = (wj - cj).astype(np.float64) * step
+    val = quadratic_value_at_origin(dx, dy, depth[wi, wj], w_all[wi, wj])
     return val, (ci, cj)
 
 

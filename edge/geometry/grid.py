@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from edge.geometry.errors import EmptyCloudError, GeometryError
 
@@ -160,8 +159,10 @@ def vectorise(
     grid1 = mean.reshape(m, n)
     filled = _fill_nan(grid1, occupied.reshape(m, n), 3, 1)
     filled = np.where(np.isfinite(filled), filled, float(np.nanmedian(grid1)))
-    ref = ndimage.median_filter(filled, size=3, mode="nearest")
-    relief = ndimage.maximum_filter(ref, size=3, mode="nearest") - ndimage.minimum_filter(ref, size=3, mode="nearest")
+    base = float(np.nanmedian(grid1))
+    ref = cv2.medianBlur((filled - base).astype(np.float32), 3).astype(np.float64) + base
+    k3 = np.ones((3, 3), np.uint8)
+    relief = cv2.dilate(ref, k3, borderType=cv2.BORDER_REPLICATE) - cv2.erode(ref, k3, borderType=cv2.BORDER_REPLICATE)
     r = z - ref.reshape(-1)[cell]
     sigma = 1.4826 * float(np.median(np.abs(r))) if r.size else 0.0
     thr = reject_sigma * sigma + relief.reshape(-1)[cell] + 1e-12
@@ -180,11 +181,11 @@ def vectorise(
         if col.shape != (pts.shape[0], 3):
             raise GeometryError(f"colors must be (N, 3) like the points ({pts.shape[0]}); got {col.shape}")
         ck = cell[keep]
-        rgb = np.zeros((ncell, 3), dtype=np.uint8)
+        flat_rgb = np.zeros((ncell, 3), dtype=np.uint8)
         for ch in range(3):
             sc = np.bincount(ck, weights=col[keep, ch], minlength=ncell)
-            rgb[occupied, ch] = np.clip(np.rint(sc[occupied] / cnt[occupied]), 0, 255).astype(np.uint8)
-        rgb = rgb.reshape(m, n, 3)
+            flat_rgb[occupied, ch] = np.clip(np.rint(sc[occupied] / cnt[occupied]), 0, 255).astype(np.uint8)
+        rgb = flat_rgb.reshape(m, n, 3)
     index = np.where(keep, cell, -1)
     grid = HeightGrid(
         height=mean.reshape(m, n),

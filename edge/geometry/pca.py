@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.geometry.validate import as_points, as_unit_vector, check_spans_plane
+from edge.geometry.validate import as_points, as_unit_vector, check_spans_plane, covariance_eig
 
 
 @dataclass(frozen=True)
@@ -51,12 +51,13 @@ def pca_align(points: np.ndarray, *, up: np.ndarray | None = None) -> Alignment:
     origin (a sensor looks at the road from above); when the origin lies on the surface, +z of the input.
     Raises :class:`~edge.geometry.errors.GeometryError` for empty, non-finite-only or collinear clouds.
     """
-    pts = as_points(points, min_points=3)
-    check_spans_plane(pts)
-    centroid = pts.mean(axis=0)
-    centred = pts - centroid
-    cov = centred.T @ centred / pts.shape[0]
-    evals, evecs = np.linalg.eigh(cov)  # ascending
+    return pca_align_checked(as_points(points, min_points=3), up=up)
+
+
+def pca_align_checked(pts: np.ndarray, *, up: np.ndarray | None = None) -> Alignment:
+    """:func:`pca_align` for finite (N, 3) points; raises for coincident or collinear ones."""
+    centroid, evals, evecs = covariance_eig(pts)  # ascending
+    check_spans_plane(pts, evals_ascending=evals)
     normal = evecs[:, 0]
     major = evecs[:, 2]
     if up is not None:

@@ -53,9 +53,9 @@ def fit_plane_lstsq(points: np.ndarray, weights: np.ndarray | None = None) -> Pl
     wsum = float(w.sum())
     if wsum <= 0:
         raise GeometryError("plane fit weights sum to zero")
-    c = (p * w[:, None]).sum(axis=0) / wsum
-    q = (p - c) * np.sqrt(w)[:, None]
-    cov = q.T @ q
+    c = (w @ p) / wsum
+    q = p - c
+    cov = (q.T * w) @ q
     evals, evecs = np.linalg.eigh(cov)
     if evals[1] <= 1e-12 * max(evals[2], 1e-300):
         raise DegenerateCloudError("the plane-fit points are collinear: no unique plane")
@@ -68,9 +68,10 @@ def ransac_plane(
     *,
     threshold: float,
     rng: np.random.Generator | int | None = 0,
-    iterations: int = 200,
+    iterations: int = 100,
     weights: np.ndarray | None = None,
-    max_score_points: int = 4000,
+    max_score_points: int = 1500,
+    max_refit_points: int = 20000,
     refits: int = 2,
     sigma_k: float = 3.0,
     min_threshold: float = 0.0,
@@ -103,32 +104,36 @@ def ransac_plane(
     a, b, c = p[samples[:, 0]], p[samples[:, 1]], p[samples[:, 2]]
     normals = np.cross(b - a, c - a)
     norms = np.linalg.norm(normals, axis=1)
-    good = norms > 1e-12 * max(float(np.ptp(p, axis=0).max()) ** 2, 1e-300)
+    span = float(np.max(np.linalg.norm(b - a, axis=1)))
+    good = norms > 1e-12 * max(span * span, 1e-300)
     if not good.any():
         raise DegenerateCloudError("every RANSAC sample was collinear: the points span no plane")
     normals = normals[good] / norms[good, None]
     offsets = -np.einsum("ij,ij->i", normals, a[good])
     dist = np.abs(ps @ normals.T + offsets)  # (n_score, n_hyp)
-    scores = ((dist <= threshold) * ws[:, None]).sum(axis=0)
+    scores = ws @ (dist <= threshold)
     best = int(np.argmax(scores))
     plane = _oriented(normals[best], float(offsets[best]))
-    inl = np.abs(plane.signed_distance(p)) <= threshold
+    # refits use at most ~max_refit_points points (a regular stride: deterministic, spatially even)
+    stride = max(1, npts // max_refit_points)
+    ps_r, w_r = p[::stride], w[::stride]
+    inl = np.abs(plane.signed_distance(ps_r)) <= threshold
     thr = threshold
-    sigma = float("nan")
     for _ in range(max(refits, 1)):
         if inl.sum() < 3:
             break
         try:
-            plane = fit_plane_lstsq(p[inl], w[inl])
+            plane = fit_plane_lstsq(ps_r[inl], w_r[inl])
         except DegenerateCloudError:
             break
-        res = plane.signed_distance(p)
-        sigma = 1.4826 * float(np.median(np.abs(res[inl])))
+        res = np.abs(plane.signed_distance(ps_r))
+        sigma = 1.4826 * float(np.median(res[inl]))
         thr = min(threshold, max(sigma_k * sigma, min_threshold))
-        new = np.abs(res) <= thr
+        new = res <= thr
         if new.sum() < 3:
             break
         inl = new
-    res = plane.signed_distance(p)
-    sigma = 1.4826 * float(np.median(np.abs(res[inl]))) if inl.any() else float("nan")
-    return PlaneFit(plane=plane, inliers=inl, sigma=sigma, threshold=thr)
+    res_r = np.abs(plane.signed_distance(ps_r))
+    sigma = 1.4826 * float(np.median(res_r[inl])) if inl.any() else float("nan")
+    inl_all = np.abs(plane.signed_distance(p)) <= thr
+    return PlaneFit(plane=plane, inliers=inl_all, sigma=sigma, threshold=thr)

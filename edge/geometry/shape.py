@@ -14,6 +14,14 @@ from scipy.spatial import ConvexHull, Delaunay, QhullError
 from edge.geometry.errors import GeometryError
 
 
+def boundary_cells(mask: np.ndarray) -> np.ndarray:
+    """Mask of the cells of ``mask`` with a 4-neighbour outside it (or on the grid's edge)."""
+    m = mask.astype(np.uint8)
+    er = cv2.erode(m, np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8), borderType=cv2.BORDER_CONSTANT,
+                   borderValue=0)
+    return np.asarray(mask & (er == 0))
+
+
 def region_area(mask: np.ndarray, step: float) -> float:
     """Plan area of a cell mask: cells x step^2."""
     return float(np.count_nonzero(mask)) * step * step
@@ -58,10 +66,9 @@ def min_area_rect_points(xy: np.ndarray) -> Rect:
 
 def min_area_rect(mask: np.ndarray, x0: float, y0: float, step: float) -> Rect:
     """Minimum-area rectangle of the union of a mask's cells (the corners of every region cell)."""
-    ii, jj = np.nonzero(mask)
-    if ii.size == 0:
+    if not np.any(mask):
         raise GeometryError("min_area_rect of an empty mask")
-    # corners of the boundary cells suffice; all cells is simpler and cheap enough for pothole regions
+    # the corners of the boundary cells span the same rectangle as those of all cells
     er = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     bi, bj = np.nonzero(mask & (er == 0))
     corners = np.concatenate(
@@ -121,15 +128,17 @@ def hull_area(xy: np.ndarray) -> float:
         return 0.0
 
 
-def hull_volume(xy: np.ndarray, depth: np.ndarray) -> float:
+def hull_volume(xy: np.ndarray, depth: np.ndarray, base_xy: np.ndarray | None = None) -> float:
     """Talha et al.: volume of the convex hull of the pothole points (x, y, -d) and their projections
     onto the road plane (x, y, 0). Exact for a pothole whose depth is a concave function of (x, y)
-    (bowl, cone, cylinder); larger than the true volume otherwise."""
+    (bowl, cone, cylinder); larger than the true volume otherwise. ``base_xy``: the points whose
+    projections span the base (default all; the boundary suffices and is much faster)."""
     p = np.asarray(xy, dtype=np.float64)
     d = np.clip(np.asarray(depth, dtype=np.float64), 0.0, None)
     if p.shape[0] < 3:
         return 0.0
-    pts = np.vstack([np.column_stack([p, -d]), np.column_stack([p, np.zeros(p.shape[0])])])
+    b = p if base_xy is None else np.asarray(base_xy, dtype=np.float64)
+    pts = np.vstack([np.column_stack([p, -d]), np.column_stack([b, np.zeros(b.shape[0])])])
     try:
         return float(ConvexHull(pts).volume)
     except QhullError:

@@ -16,8 +16,11 @@ def as_points(points: object, *, name: str = "points", min_points: int = 1) -> n
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise GeometryError(f"{name} must be an (N, 3) array of x, y, z; got shape {arr.shape}")
-    finite = np.isfinite(arr).all(axis=1)
-    arr = arr[finite]
+    finite = np.isfinite(arr[:, 0] + arr[:, 1] + arr[:, 2]) if arr.shape[0] else np.zeros(0, dtype=bool)
+    if not finite.all():
+        bad = ~finite
+        finite[bad] = np.isfinite(arr[bad]).all(axis=1)  # a sum can overflow for finite rows
+        arr = arr[finite]
     if arr.shape[0] < min_points:
         raise EmptyCloudError(
             f"{name} has {arr.shape[0]} finite points ({int((~finite).sum())} non-finite dropped); "
@@ -37,11 +40,23 @@ def as_unit_vector(v: object, *, name: str) -> np.ndarray:
     return arr / norm
 
 
-def check_spans_plane(points: np.ndarray, *, rel_tol: float = 1e-9) -> np.ndarray:
+def covariance_eig(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centroid, eigenvalues ascending, eigenvectors as columns) of the points' covariance."""
+    n = points.shape[0]
+    centroid = np.ones(n) @ points / n
+    centred = points - centroid
+    cov = centred.T @ centred / max(n, 1)
+    evals, evecs = np.linalg.eigh(cov)
+    return centroid, evals, evecs
+
+
+def check_spans_plane(
+    points: np.ndarray, *, rel_tol: float = 1e-9, evals_ascending: np.ndarray | None = None
+) -> np.ndarray:
     """Eigenvalues (descending) of the covariance; raises when the points are collinear or coincident."""
-    centred = points - points.mean(axis=0)
-    cov = centred.T @ centred / max(points.shape[0], 1)
-    evals = np.linalg.eigvalsh(cov)[::-1]
+    if evals_ascending is None:
+        evals_ascending = covariance_eig(points)[1]
+    evals = np.asarray(evals_ascending)[::-1]
     if evals[0] <= 0.0:
         raise DegenerateCloudError(f"all {points.shape[0]} points coincide: a surface needs an extent")
     if evals[1] <= rel_tol * evals[0]:

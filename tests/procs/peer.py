@@ -76,6 +76,8 @@ def main() -> int:
                 proc.wait(0.01)
         else:
             while proc.running:
+                if a.hang_after is not None and time.monotonic() - t0 > a.hang_after:
+                    time.sleep(3600)
                 proc.progress()
                 proc.wait(0.05)
 
