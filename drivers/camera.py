@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-from pathlib import Path
 
 import cv2
 import zenoh
@@ -146,21 +145,15 @@ class CameraDriver:
         self.proc.health.set_state("ok", f"camera {self.name}: {self.kind} {source} open")
         return True
 
-    def _on_end(self) -> None:
-        src = self.src
-        assert src is not None
-        if src.ends_for_good and not src.vanished():
-            self._ended = src.identity if isinstance(src.identity, tuple) and src.kind_is_playback() else None
-        self._close()
-
     # -- loop -------------------------------------------------------------------------------------------
     def loop(self) -> None:
         try:
             while self.proc.running:
                 self.proc.progress()
                 if self.src is None:
-                    if self._ended is not None:
-                        if _paths_identity(self.cam.source) == self._ended or not Path(self.cam.source).exists():
+                    if self._ended is not None:  # a new video file (not just a new sidecar) ends "ended"
+                        video_now = file_identity(self.cam.source)
+                        if video_now is None or video_now == self._ended[0]:
                             self.proc.wait(ENDED_POLL_S)
                             continue
                         log.info("camera=%s a new file is at %s", self.name, self.cam.source)
@@ -178,7 +171,8 @@ class CameraDriver:
         src = self.src
         assert src is not None
         if src.vanished():
-            self._resume = (src.identity if isinstance(src.identity, tuple) else (src.identity,), src.next_index)
+            if src.identity is not None:
+                self._resume = (src.identity, src.next_index)
             self._close()
             self._problem("source", f"{self.cam.source}: vanished or replaced", "reconnecting")
             return
@@ -199,7 +193,7 @@ class CameraDriver:
     def _end_of_stream(self, src: FrameSource) -> None:
         identity = src.identity
         self._close()
-        if src.ends_for_good and isinstance(identity, tuple):  # sidecar playback: done until a new file
+        if src.ends_for_good and identity is not None:  # sidecar playback: done until a new file
             if getattr(src, "sidecar_short", False):
                 self.proc.health.error("sidecar", f"{sidecar_path(self.cam.source)}: fewer stamps than video frames")
             self._ended = identity
@@ -231,8 +225,8 @@ class CameraDriver:
 
     def _publish(self, grab: Grab) -> None:
         try:
-            frame = make_frame(grab, self.cam.encoding, self.cam.jpeg_quality, self.seq, self.proc.name,
-                               time.monotonic_ns())
+            mono = time.monotonic_ns()
+            frame = make_frame(grab, self.cam.encoding, self.cam.jpeg_quality, self.seq, self.proc.name, mono)
             self.pub.put(frame)
         except (ValueError, zenoh.ZError) as exc:
             self.proc.health.error("publish", str(exc))

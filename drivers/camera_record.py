@@ -32,7 +32,7 @@ class _Segment:
     def __init__(self, path: Path, codec: str, fps: float, size: tuple[int, int], clock: str) -> None:
         self.path = path
         self.size = size
-        self.writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*codec), fps, size)
+        self.writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter.fourcc(*codec), fps, size)
         if not self.writer.isOpened():
             raise OSError(f"cannot open a {codec} video writer at {path}")
         self.stamps = SidecarWriter(sidecar_path(path), time="absolute", clock=clock)  # type: ignore[arg-type]
@@ -153,8 +153,5 @@ class Recorder:
         videos = sorted(self.dir.glob(f"{self.camera}-*.avi"))
         for old in videos[: max(0, len(videos) - self.max_files)]:
             for p in (old, sidecar_path(old)):
-                try:
-                    p.unlink()
-                except FileNotFoundError:
-                    pass
+                p.unlink(missing_ok=True)
             log.info("recording deleted segment=%s (over max_files=%d)", old, self.max_files)

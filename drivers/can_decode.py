@@ -11,19 +11,19 @@ Speeds leave here in m/s, yaw rates in rad/s counter-clockwise positive.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import cantools
-from cantools.database.can import Database
+from cantools.database.can import Database, Signal
 from cantools.database.can import Message as DbcMessage
-from cantools.database.can import Signal
 
 from edge.config.schema import CanConfig
 
-KMH_TO_MPS = 1 / 3.6
+KMH_PER_MPS = 3.6
 OutcomeKind = Literal[
     "speed", "yaw", "unknown", "ignored", "checksum", "range", "length", "not_available", "other_source"
 ]
@@ -101,6 +101,11 @@ def _in_range(sig: Signal, value: float) -> bool:
     return (lo is None or value >= lo) and (hi is None or value <= hi)
 
 
+def _signals(msg: DbcMessage, data: bytes | bytearray, scaling: bool = True) -> Mapping[str, float]:
+    """cantools' decode of a plain (not multiplexed) message, choices not applied."""
+    return cast("Mapping[str, float]", msg.decode(bytes(data), decode_choices=False, scaling=scaling))
+
+
 def _message(db: Database, name: str, path: str) -> DbcMessage:
     try:
         return db.get_message_by_name(name)
@@ -150,31 +155,30 @@ class ToyotaDecoder:
                 return Outcome(
                     "checksum", detail=f"{msg.name} 0x{msg.frame_id:X}: checksum 0x{data[-1]:02X} != 0x{expect:02X}"
                 )
-        values = msg.decode(bytes(data), decode_choices=False)
-        kmh = float(values["SPEED"])  # type: ignore[arg-type]
+        kmh = float(_signals(msg, data)["SPEED"])
         if not _in_range(self._speed_sig, kmh):
             return Outcome("range", detail=f"{msg.name}.SPEED {kmh} km/h outside the DBC range")
-        return Outcome("speed", speed_mps=kmh * KMH_TO_MPS, signal=f"{msg.name}.SPEED")
+        return Outcome("speed", speed_mps=kmh / KMH_PER_MPS, signal=f"{msg.name}.SPEED")
 
     def _decode_wheels(self, data: bytes | bytearray) -> Outcome:
         msg = self.wheels
         if len(data) != msg.length:
             return Outcome("length", detail=f"{msg.name} 0x{msg.frame_id:X}: {len(data)} bytes, DBC says {msg.length}")
-        values = msg.decode(bytes(data), decode_choices=False)
+        values = _signals(msg, data)
         total = 0.0
         for sig in self._wheel_sigs:
-            v = float(values[sig.name])  # type: ignore[arg-type]
+            v = float(values[sig.name])
             if not _in_range(sig, v):
                 return Outcome("range", detail=f"{msg.name}.{sig.name} {v} km/h outside the DBC range")
             total += v
-        return Outcome("speed", speed_mps=total / len(self._wheel_sigs) * KMH_TO_MPS, signal=f"{msg.name}.mean")
+        return Outcome("speed", speed_mps=total / len(self._wheel_sigs) / KMH_PER_MPS, signal=f"{msg.name}.mean")
 
     def _decode_yaw(self, data: bytes | bytearray) -> Outcome:
         msg = self.yaw
         assert msg is not None
         if len(data) != msg.length:
             return Outcome("length", detail=f"{msg.name} 0x{msg.frame_id:X}: {len(data)} bytes, DBC says {msg.length}")
-        deg_s = float(msg.decode(bytes(data), decode_choices=False)["YAW_RATE"])  # type: ignore[arg-type]
+        deg_s = float(_signals(msg, data)["YAW_RATE"])
         return Outcome("yaw", yaw_rate_rps=math.radians(deg_s), signal=f"{msg.name}.YAW_RATE")
 
 
@@ -200,13 +204,13 @@ class J1939Decoder:
         msg, sig = self.ccvs1, self._sig
         if len(data) != msg.length:
             return Outcome("length", detail=f"{msg.name} 0x{can_id:08X}: {len(data)} bytes, DBC says {msg.length}")
-        raw = int(msg.decode(bytes(data), decode_choices=False, scaling=False)[sig.name])  # type: ignore[arg-type]
+        raw = int(_signals(msg, data, scaling=False)[sig.name])
         if j1939_not_available(raw, sig.length):
             return Outcome("not_available", detail=f"{msg.name}.{sig.name} raw 0x{raw:X}")
-        kmh = float(sig.conversion.raw_to_scaled(raw, decode_choices=False))  # type: ignore[arg-type]
+        kmh = float(cast("float", sig.conversion.raw_to_scaled(raw, decode_choices=False)))
         if not _in_range(sig, kmh):
             return Outcome("range", detail=f"{msg.name}.{sig.name} {kmh} km/h outside the DBC range")
-        return Outcome("speed", speed_mps=kmh * KMH_TO_MPS, signal=f"{msg.name}.{sig.name}")
+        return Outcome("speed", speed_mps=kmh / KMH_PER_MPS, signal=f"{msg.name}.{sig.name}")
 
 
 Decoder = ToyotaDecoder | J1939Decoder

@@ -23,7 +23,7 @@ from __future__ import annotations
 import calendar
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import pynmea2
@@ -92,7 +92,8 @@ class Epoch:
     h_acc_m: float | None = None
     rmc_valid: bool | None = None  # RMC status A/D with FAA mode not N; None when the epoch had no RMC
     sentences: int = 0
-    last_recv_mono_ns: int = 0
+    last_recv_mono_ns: int = 0  # host monotonic ns at receipt of the epoch's last sentence
+    time_recv_wall_ns: int = 0  # host wall ns at receipt of the first sentence that gave the epoch's UTC
 
     @property
     def valid(self) -> bool:
@@ -148,14 +149,16 @@ def _latlon(lat: str, ns: str, lon: str, ew: str) -> tuple[float, float] | None:
     return la, lo
 
 
-def _tod(hhmmss: str) -> float | None:
+def _tod_ns(hhmmss: str) -> int | None:
+    """hhmmss[.sss] as nanoseconds of the day (exact: no float rounding)."""
     if len(hhmmss) < 6 or not hhmmss[:6].isdigit():
         return None
     h, m, s = int(hhmmss[0:2]), int(hhmmss[2:4]), int(hhmmss[4:6])
-    frac = 0.0
-    if len(hhmmss) > 7 and hhmmss[6] == "." and hhmmss[7:].isdigit():
-        frac = int(hhmmss[7:]) / 10 ** len(hhmmss[7:])
-    return h * 3600 + m * 60 + s + frac
+    frac_ns = 0
+    digits = hhmmss[7:16]
+    if len(hhmmss) > 7 and hhmmss[6] == "." and digits.isdigit():
+        frac_ns = int(digits) * 10 ** (9 - len(digits))
+    return ((h * 60 + m) * 60 + s) * 1_000_000_000 + frac_ns
 
 
 @dataclass
@@ -175,6 +178,7 @@ class _Fix:
     rmc_valid: bool | None = None
     sentences: int = 0
     recv_mono_ns: int = 0
+    time_recv_wall_ns: int = 0
 
 
 class EpochMerger:
@@ -191,6 +195,7 @@ class EpochMerger:
         self.century = century
         self._date: tuple[int, int, int] | None = None  # y, m, d
         self._hour = -1
+        self._tod_ns: int | None = None
         self._this_tod: float | None = None
         self._last_tod: float | None = None
         self._enders: set[str] = set()
@@ -210,7 +215,7 @@ class EpochMerger:
         self.epochs = 0
 
     # -- public -----------------------------------------------------------------------------------
-    def push(self, msg: pynmea2.NMEASentence, recv_mono_ns: int = 0) -> list[Epoch]:
+    def push(self, msg: pynmea2.NMEASentence, recv_mono_ns: int = 0, recv_wall_ns: int = 0) -> list[Epoch]:
         out: list[Epoch] = []
         if not isinstance(msg, pynmea2.TalkerSentence):
             return out  # proprietary sentences carry nothing we merge
@@ -254,7 +259,7 @@ class EpochMerger:
             self._lasttag = stype
             report = stype in self._enders
         if changed:
-            self._apply_pending(recv_mono_ns, mode_before)
+            self._apply_pending(recv_mono_ns, mode_before, recv_wall_ns)
         if report and self._dirty:
             out.append(self._report())
         return out
@@ -297,6 +302,7 @@ class EpochMerger:
             rmc_valid=fx.rmc_valid,
             sentences=fx.sentences,
             last_recv_mono_ns=fx.recv_mono_ns,
+            time_recv_wall_ns=fx.time_recv_wall_ns,
         )
 
     # Each sentence handler records what it sets in self._pend (applied after any epoch change, so that
@@ -307,23 +313,26 @@ class EpochMerger:
         self._pend = {}
         return self._pend
 
-    def _apply_pending(self, recv_mono_ns: int, mode_before: int) -> None:
+    def _apply_pending(self, recv_mono_ns: int, mode_before: int, recv_wall_ns: int) -> None:
         pend = getattr(self, "_pend", {})
         fx = self._fix
         if "mode" in pend:
-            new_mode = int(pend["mode"])  # type: ignore[call-overload]
+            new_mode = int(pend["mode"])  # type: ignore[call-overload,unused-ignore]
             # gpsd: do not downgrade a 3D fix to 2D within an epoch once an altitude is known
-            if not (
+            if (
                 mode_before == _MODE_3D
                 and new_mode != _MODE_NO_FIX
                 and (self._lastfix_had_alt or self._lastfix.alt is not None)
             ):
-                fx.mode = new_mode
+                new_mode = _MODE_3D
+            fx.mode = new_mode
         for name in ("utc_ns", "lat", "lon", "alt", "speed", "course", "hdop", "satellites", "h_acc", "rmc_valid"):
             if name in pend:
                 setattr(fx, name, pend[name])
+        if pend.get("utc_ns") is not None and fx.time_recv_wall_ns == 0:
+            fx.time_recv_wall_ns = recv_wall_ns
         if "quality" in pend:
-            fx.quality = pend["quality"]  # type: ignore[assignment]
+            fx.quality = pend["quality"]  # type: ignore[assignment,unused-ignore]
             fx.quality_set = True
         fx.sentences += 1
         fx.recv_mono_ns = recv_mono_ns
@@ -331,16 +340,18 @@ class EpochMerger:
         self._pend = {}
 
     def _utc(self, tod: float) -> int | None:
-        if self._date is None:
+        if self._date is None or self._tod_ns is None:
             return None
         y, m, d = self._date
-        days = calendar.timegm((y, m, d, 0, 0, 0)) // 86400
-        return int(round((days * 86400 + tod) * 1e9))
+        return calendar.timegm((y, m, d, 0, 0, 0)) * 1_000_000_000 + self._tod_ns
 
     def _merge_time(self, hhmmss: str) -> float | None:
-        tod = _tod(hhmmss)
-        if tod is None:
+        """Seconds of day of the sentence's time (kept exactly in ns for the UTC), or None when malformed."""
+        tod_ns = _tod_ns(hhmmss)
+        if tod_ns is None:
             return None
+        self._tod_ns = tod_ns
+        tod = tod_ns / 1e9
         hour = int(tod // 3600)
         if self._date is not None and hour < self._hour:  # midnight wrap
             y, m, d = self._date
@@ -376,12 +387,11 @@ class EpochMerger:
             if not f[1] or not f[9]:
                 self._date = None
             return None
-        if f[1] and f[9]:
-            if self._merge_ddmmyy(f[9]):
-                tod = self._merge_time(f[1])
-                if tod is not None:
-                    p["utc_ns"] = self._utc(tod)
-                    latch = tod
+        if f[1] and f[9] and self._merge_ddmmyy(f[9]):
+            tod = self._merge_time(f[1])
+            if tod is not None:
+                p["utc_ns"] = self._utc(tod)
+                latch = tod
         ll = _latlon(f[3], f[4], f[5], f[6])
         quality: Quality
         if ll is not None:
@@ -569,6 +579,3 @@ class EpochMerger:
         if lat_sd is not None and lon_sd is not None:
             p["h_acc"] = math.hypot(lat_sd, lon_sd)
 
-
-def with_receipt(epoch: Epoch, recv_mono_ns: int) -> Epoch:
-    return replace(epoch, last_recv_mono_ns=recv_mono_ns)

@@ -3,7 +3,9 @@
 Laser order is the order of the 32 channels in a data block (VLP-16: channels 0-15 are the first firing
 sequence of the block and 16-31 the second). Elevations and azimuth offsets are the manufacturer's values in
 degrees, equal (to 1e-6 rad) to the calibrations that velodyne-decoder bundles; an azimuth offset is added to
-the firing's azimuth (VLP-32C lasers sit +-1.4 / +-4.2 degrees around the firing azimuth). Firing timings come
+the firing's azimuth (VLP-32C lasers sit +-1.4 / +-4.2 degrees around the firing azimuth). Vertical offsets are
+velodyne-decoder's built-in ones (from the manuals' "vertical correction" tables): a return at range d of a laser
+at elevation e and offset o lies at horizontal distance d cos e - o sin e and height d sin e + o cos e. Firing timings come
 from the user manuals: time of channel j of block i after the packet's timestamp, in microseconds.
 """
 
@@ -36,6 +38,7 @@ class Model:
     name: ModelName
     elevation_deg: tuple[float, ...]  # per laser, in channel order
     azimuth_offset_deg: tuple[float, ...]  # per laser, added to the firing azimuth
+    vertical_offset_m: tuple[float, ...]  # per laser: the beam's origin, off the optical centre across the beam
     distance_unit_m: float  # one count of the 16-bit distance field
     sequence_us: float  # one firing sequence (all lasers once) including recharge
     laser_step_us: float  # between consecutive firings inside a sequence
@@ -77,6 +80,10 @@ VLP16 = Model(
     name="VLP-16",
     elevation_deg=(-15.0, 1.0, -13.0, 3.0, -11.0, 5.0, -9.0, 7.0, -7.0, 9.0, -5.0, 11.0, -3.0, 13.0, -1.0, 15.0),
     azimuth_offset_deg=(0.0,) * 16,
+    vertical_offset_m=(
+        0.0112298, -0.0007315, 0.0096757, -0.0021964, 0.0081465, -0.0036666, 0.0066379, -0.0051459,
+        0.0051459, -0.0066379, 0.0036666, -0.0081465, 0.0021964, -0.0096757, 0.0007315, -0.0112298,
+    ),  # fmt: skip
     distance_unit_m=0.002,
     sequence_us=55.296,
     laser_step_us=2.304,
@@ -90,6 +97,11 @@ HDL32E = Model(
         9.33, -10.67, 10.67,
     ),  # fmt: skip
     azimuth_offset_deg=(0.0,) * 32,
+    vertical_offset_m=(
+        0.01717, 0.00476, 0.01627, 0.00407, 0.0154, 0.00338, 0.01454, 0.0027, 0.01371, 0.00202, 0.01289,
+        0.00135, 0.01209, 0.00067, 0.01131, 0.0, 0.01054, -0.00067, 0.00978, -0.00135, 0.00904, -0.00202,
+        0.0083, -0.0027, 0.00758, -0.00338, 0.00686, -0.00407, 0.00615, -0.00476, 0.00545, -0.00545,
+    ),  # fmt: skip
     distance_unit_m=0.002,
     sequence_us=46.080,
     laser_step_us=1.152,
@@ -105,6 +117,12 @@ VLP32C = Model(
     azimuth_offset_deg=(
         1.4, -4.2, 1.4, -1.4, 1.4, -1.4, 4.2, -1.4, 1.4, -4.2, 1.4, -1.4, 4.2, -1.4, 4.2, -1.4, 1.4, -4.2, 1.4, -4.2,
         4.2, -1.4, 1.4, -1.4, 1.4, -1.4, 1.4, -4.2, 4.2, -1.4, 1.4, -1.4,
+    ),  # fmt: skip
+    vertical_offset_m=(
+        0.0197714, 0.0007401, 0.0012340, 0.0118694, 0.0084801, 0.0, 0.0004936, 0.0065965, 0.0053970,
+        -0.0002464, 0.0002464, 0.0045672, 0.0039580, -0.0009866, -0.0004936, 0.0029649, 0.0034613,
+        -0.0012340, -0.0007401, 0.0027174, 0.0024693, -0.0024693, -0.0017274, 0.0019751, 0.0022221,
+        -0.0052061, -0.0034613, 0.0017274, 0.0014806, -0.0113610, -0.0077306, 0.0009866,
     ),  # fmt: skip
     distance_unit_m=0.004,
     sequence_us=55.296,

@@ -62,6 +62,7 @@ class LidarConfig(Section):
     rcvbuf_bytes: int = 8 * 1024 * 1024
     min_range_m: float = 0.5
     max_range_m: float = 120.0
+    scan_flush_idle_s: float = 0.5  # publish the partial scan when no data packet came for this long
     record: Record | None = None
 
 

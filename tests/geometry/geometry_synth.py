@@ -41,9 +41,8 @@ class Shape:
             return math.pi * R**2 * h / 2
         if self.kind == "cone":
             return math.pi * R**2 * h / 3
-        a = R - self.wall  # frustum-like ring: integral of linear wall
+        a = R - self.wall  # linear wall ring: integral of h (R - r) / w * 2 pi r dr over [a, R]
         w = self.wall
-        ring = 2 * math.pi * h * (R * R / 2 - R * (R * R - a * a) / (2 * w) + (R**3 - a**3) / (3 * w))
         ring = 2 * math.pi * h / w * ((R * (R * R - a * a) / 2) - (R**3 - a**3) / 3)
         return math.pi * a * a * h + ring
 
@@ -81,9 +80,33 @@ def road_cloud(
         z -= shape.depth_at(np.hypot(x - cx, y - cy))
     z += rng.normal(0.0, noise, n) if noise > 0 else 0.0
     if outliers > 0:
-        k = int(round(outliers * n))
+        k = round(outliers * n)
         idx = rng.choice(n, size=k, replace=False)
         z[idx] += rng.choice([-1.0, 1.0], k) * rng.uniform(0.05, 0.3, k)
     R = rotation(tilt_deg, azimuth_deg)
     pts = np.column_stack([x, y, z]) @ R.T + np.asarray(offset)
     return pts, R
+
+
+def truth_above(shape: Shape, tau: float, n: int = 200_001) -> tuple[float, float, float]:
+    """Area, volume and perimeter of the part of ``shape`` deeper than ``tau`` (numeric radial integral)."""
+    r = np.linspace(0.0, shape.radius, n)
+    d = shape.depth_at(r)
+    inside = d > tau
+    r_tau = float(r[inside].max()) if inside.any() else 0.0
+    dr = r[1] - r[0]
+    vol = float(np.sum(np.where(inside, d, 0.0) * 2 * np.pi * r) * dr)
+    return math.pi * r_tau**2, vol, 2 * math.pi * r_tau
+
+
+def boundary_slope(shape: Shape, tau: float) -> float:
+    """|d depth / d r| where the depth crosses ``tau`` (inf for a vertical wall)."""
+    R, h = shape.radius, shape.depth
+    if shape.kind == "cylinder":
+        return math.inf
+    if shape.kind == "paraboloid":
+        r = R * math.sqrt(max(1 - tau / h, 0.0))
+        return 2 * h * r / (R * R)
+    if shape.kind == "cone":
+        return h / R
+    return h / shape.wall

@@ -1,0 +1,134 @@
+"""Camera driver benchmarks: 1280x720 frames read from a video file and published on a real Zenoh bus.
+
+Each figure is per frame, beside the bare ``cv2.VideoCapture.read`` loop on the same file (the baseline) and
+the 33.3 ms frame period of a 30 FPS camera (the budget). Publishing goes from one Zenoh session to a
+subscriber in a second session over loopback TCP, as between the driver and a service.
+"""
+
+from __future__ import annotations
+
+import socket
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import msgspec
+import numpy as np
+
+from drivers.camera import make_frame
+from drivers.camera_source import CaptureSource
+from edge.bench.registry import BenchReport, register, stats
+from edge.bus import Bus
+from edge.config import load_config, shipped_config_path
+from edge.messages import CameraFrame
+
+WIDTH, HEIGHT, FRAMES = 1280, 720, 90
+BUDGET_S = 1 / 30
+KEY = "pothole/v1/bench/camera/front/frame"
+
+
+def _video(folder: Path) -> Path:
+    """A 1280x720 MJPG file of road-like texture (smooth shading plus grain) with a moving dark blob."""
+    path = folder / "bench.avi"
+    rng = np.random.default_rng(7)
+    base = np.linspace(70, 150, WIDTH, dtype=np.float32)[None, :] + np.linspace(0, 40, HEIGHT, dtype=np.float32)[:, None]
+    writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (WIDTH, HEIGHT))
+    for k in range(FRAMES):
+        grey = base + rng.normal(0, 12, (HEIGHT, WIDTH)).astype(np.float32)
+        img = np.clip(np.repeat(grey[:, :, None], 3, axis=2), 0, 255).astype(np.uint8)
+        cv2.circle(img, (100 + 12 * k, 500), 60, (30, 30, 30), -1)
+        writer.write(img)
+    writer.release()
+    return path
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _buses() -> tuple[Bus, Bus]:
+    cfg = load_config(shipped_config_path())
+    eps = {"bench-camera": f"tcp/127.0.0.1:{_free_port()}", "bench-consumer": f"tcp/127.0.0.1:{_free_port()}"}
+    cfg = msgspec.structs.replace(cfg, bus=msgspec.structs.replace(cfg.bus, endpoints=eps))
+    return Bus(cfg, "bench-camera"), Bus(cfg, "bench-consumer")
+
+
+def _per_frame(path: Path, step: Callable[[np.ndarray, int], None]) -> list[float]:
+    """Seconds per frame of read (+ ``step``) over the whole file."""
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    samples: list[float] = []
+    k = 0
+    while True:
+        t0 = time.perf_counter()
+        ok, img = cap.read()
+        if not ok:
+            break
+        step(img, k)
+        samples.append(time.perf_counter() - t0)
+        k += 1
+    cap.release()
+    return samples
+
+
+def _publish_bench(encoding: str) -> BenchReport:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = _video(Path(tmp))
+        baseline = stats(_per_frame(path, lambda img, k: None))
+        pub_bus, sub_bus = _buses()
+        try:
+            pub = pub_bus.publisher(KEY, CameraFrame, latest=True)
+            sub = sub_bus.subscribe(KEY, CameraFrame, latest=True)
+            src = CaptureSource(str(path), "file", WIDTH, HEIGHT, 30.0)
+            grab = src.read()
+            src.close()
+            assert grab is not None
+            deadline = time.monotonic() + 10
+            while sub.received == 0 and time.monotonic() < deadline:  # wait until the sessions are connected
+                pub.put(make_frame(grab, encoding, 90, 0, "bench", time.monotonic_ns()))
+                time.sleep(0.05)
+            before = sub.received
+            sizes: list[int] = []
+
+            def step(img: np.ndarray, k: int) -> None:
+                grab.image, grab.frame_index, grab.stamp_ns = img, k, time.time_ns()
+                frame = make_frame(grab, encoding, 90, k, "bench", time.monotonic_ns())
+                pub.put(frame)
+                sizes.append(frame.image.nbytes)
+
+            measured = stats(_per_frame(path, step))
+            time.sleep(0.3)
+            received = sub.received - before
+        finally:
+            pub_bus.close()
+            sub_bus.close()
+    return BenchReport(
+        name=f"camera.publish_{encoding}",
+        what=f"read + {'JPEG encode (q90) + ' if encoding == 'jpeg' else ''}publish one {WIDTH}x{HEIGHT} frame",
+        measured=measured,
+        baseline_name="bare cv2 VideoCapture.read loop on the same MJPG file",
+        baseline=baseline,
+        figures={
+            "budget_s (30 FPS frame period)": round(BUDGET_S, 4),
+            "median / budget": round(measured.median / BUDGET_S, 3),
+            "max publish rate (FPS)": round(1 / measured.median, 1),
+            "bare read rate (FPS)": round(1 / baseline.median, 1),
+            "payload bytes per frame (median)": int(np.median(sizes)),
+            "frames published": measured.n,
+            "frames received (latest-wins subscriber)": received,
+        },
+    )
+
+
+@register("camera.publish_bgr8")
+def bench_publish_bgr8() -> BenchReport:
+    return _publish_bench("bgr8")
+
+
+@register("camera.publish_jpeg")
+def bench_publish_jpeg() -> BenchReport:
+    return _publish_bench("jpeg")
+
