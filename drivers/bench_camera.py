@@ -33,7 +33,8 @@ def _video(folder: Path) -> Path:
     """A 1280x720 MJPG file of road-like texture (smooth shading plus grain) with a moving dark blob."""
     path = folder / "bench.avi"
     rng = np.random.default_rng(7)
-    base = np.linspace(70, 150, WIDTH, dtype=np.float32)[None, :] + np.linspace(0, 40, HEIGHT, dtype=np.float32)[:, None]
+    across = np.linspace(70, 150, WIDTH, dtype=np.float32)[None, :]
+    base = across + np.linspace(0, 40, HEIGHT, dtype=np.float32)[:, None]
     writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (WIDTH, HEIGHT))
     for k in range(FRAMES):
         grey = base + rng.normal(0, 12, (HEIGHT, WIDTH)).astype(np.float32)

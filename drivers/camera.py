@@ -164,7 +164,7 @@ class CameraDriver:
         finally:
             self._close()
             if self.recorder is not None:
-                self.recorder.close()
+                self.recorder.close(timeout=1.0)  # within the runtime's stop grace
                 self._count_record_drops()
 
     def _step(self) -> None:

@@ -4,7 +4,8 @@ The live path only calls :meth:`Recorder.offer`, which never blocks: frames go i
 writer thread empties; when the queue is full the frame is not recorded and counted in ``dropped``.
 Segments are named ``<camera>-<UTC start>-<n>.avi`` with ``<same>.stamps.csv`` beside them (absolute
 stamps, the frames' clock), so a segment replays through the camera driver as a file source with the stamps
-it was recorded with. A segment closes when it reaches ``record.max_bytes`` (or the frame size changes);
+it was recorded with. A segment closes when it reaches ``record.max_bytes`` (measured on disk, where
+FFmpeg's writer arrives in 256 KiB blocks, so a segment may overshoot by that much) or the frame size changes;
 beyond ``record.max_files`` segments the oldest are deleted.
 """
 

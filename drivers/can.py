@@ -275,6 +275,7 @@ class CanDriver:
 
     def _send_alerts(self, alerts: Subscription[Alert]) -> None:
         assert self.tx is not None and self.encoder is not None
+        tx = self.tx.get()  # kept open (and retried) even while no alert comes, so health shows its state
         for item in alerts.drain():
             frame = self.encoder.encode(item.msg)
             tx = self.tx.get()

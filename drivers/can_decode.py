@@ -97,8 +97,10 @@ def j1939_not_available(raw: int, length: int) -> bool:
 
 
 def _in_range(sig: Signal, value: float) -> bool:
+    """Inside the DBC's [min|max], give or take half a step (DBC limits are rounded: 250.996 for 0xFAFF/256)."""
     lo, hi = sig.minimum, sig.maximum
-    return (lo is None or value >= lo) and (hi is None or value <= hi)
+    slack = abs(float(sig.scale)) / 2
+    return (lo is None or value >= lo - slack) and (hi is None or value <= hi + slack)
 
 
 def _signals(msg: DbcMessage, data: bytes | bytearray, scaling: bool = True) -> Mapping[str, float]:

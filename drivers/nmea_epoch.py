@@ -181,6 +181,11 @@ class _Fix:
     time_recv_wall_ns: int = 0
 
 
+def _values(fx: _Fix) -> tuple[object, ...]:
+    return (fx.mode, fx.quality, fx.utc_ns, fx.lat, fx.lon, fx.alt, fx.speed, fx.course, fx.hdop, fx.satellites,
+            fx.h_acc, fx.rmc_valid)  # fmt: skip
+
+
 class EpochMerger:
     """Feed parsed sentences in stream order; get the epochs they complete.
 
@@ -210,7 +215,7 @@ class EpochMerger:
         self._last_gsa_talker = ""
         self._seen_other_gsa = False
         self._dirty = False
-        self._reported_any = False
+        self._pend: dict[str, object] = {}
         self.sentences = 0
         self.epochs = 0
 
@@ -307,15 +312,14 @@ class EpochMerger:
 
     # Each sentence handler records what it sets in self._pend (applied after any epoch change, so that
     # the sentence that starts an epoch lands in the new one).
-    _pend: dict[str, object]
-
     def _begin(self) -> dict[str, object]:
         self._pend = {}
         return self._pend
 
     def _apply_pending(self, recv_mono_ns: int, mode_before: int, recv_wall_ns: int) -> None:
-        pend = getattr(self, "_pend", {})
+        pend = self._pend
         fx = self._fix
+        before = _values(fx)
         if "mode" in pend:
             new_mode = int(pend["mode"])  # type: ignore[call-overload,unused-ignore]
             # gpsd: do not downgrade a 3D fix to 2D within an epoch once an altitude is known
@@ -336,7 +340,8 @@ class EpochMerger:
             fx.quality_set = True
         fx.sentences += 1
         fx.recv_mono_ns = recv_mono_ns
-        self._dirty = True
+        if fx.sentences == 1 or _values(fx) != before:  # an epoch reported again only when it changed
+            self._dirty = True
         self._pend = {}
 
     def _utc(self, tod: float) -> int | None:

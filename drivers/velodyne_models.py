@@ -4,8 +4,9 @@ Laser order is the order of the 32 channels in a data block (VLP-16: channels 0-
 sequence of the block and 16-31 the second). Elevations and azimuth offsets are the manufacturer's values in
 degrees, equal (to 1e-6 rad) to the calibrations that velodyne-decoder bundles; an azimuth offset is added to
 the firing's azimuth (VLP-32C lasers sit +-1.4 / +-4.2 degrees around the firing azimuth). Vertical offsets are
-velodyne-decoder's built-in ones (from the manuals' "vertical correction" tables): a return at range d of a laser
-at elevation e and offset o lies at horizontal distance d cos e - o sin e and height d sin e + o cos e. Firing timings come
+velodyne-decoder's built-in ones (the manuals' "vertical correction" tables): the beam starts o above the
+optical centre, so a return at range d of a laser at elevation e lies at horizontal distance d cos e and
+height d sin e + o. Firing timings come
 from the user manuals: time of channel j of block i after the packet's timestamp, in microseconds.
 """
 
@@ -38,7 +39,7 @@ class Model:
     name: ModelName
     elevation_deg: tuple[float, ...]  # per laser, in channel order
     azimuth_offset_deg: tuple[float, ...]  # per laser, added to the firing azimuth
-    vertical_offset_m: tuple[float, ...]  # per laser: the beam's origin, off the optical centre across the beam
+    vertical_offset_m: tuple[float, ...]  # per laser: height of the beam's origin above the optical centre
     distance_unit_m: float  # one count of the 16-bit distance field
     sequence_us: float  # one firing sequence (all lasers once) including recharge
     laser_step_us: float  # between consecutive firings inside a sequence

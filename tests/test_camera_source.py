@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -153,3 +154,26 @@ def test_make_frame_jpeg_decodes_to_the_image(tmp_path: Path) -> None:
     decoded = cv2.imdecode(jp.image.to_numpy(), cv2.IMREAD_COLOR)
     assert decoded.shape == g.image.shape
     assert float(np.abs(decoded.astype(int) - g.image.astype(int)).mean()) < 3.0
+
+
+
+@pytest.mark.parametrize(
+    ("values", "keys"),
+    [
+        ({"record_queue_frames": 0, "reconnect_max_s": 0.0}, ["record_queue_frames", "reconnect_max_s"]),
+        ({"record_codec": "H264"}, ["record_codec"]),
+        ({"playback_clock": "pps"}, ["playback_clock"]),
+    ],
+)
+def test_config_checks_the_camera_settings(tmp_path: Path, values: dict[str, object], keys: list[str]) -> None:
+    from harness import make_config
+
+    from edge.config import ConfigError
+
+    def patch(raw: dict[str, Any]) -> None:
+        raw["camera"]["front"].update(values)
+
+    with pytest.raises(ConfigError) as err:
+        make_config(tmp_path, patch)
+    for key in keys:
+        assert f"camera.front.{key}" in str(err.value)

@@ -177,12 +177,17 @@ def test_generated_ccvs1_other_priority_and_source_matches_cantools() -> None:
     for priority in (3, 6, 7):
         can_id = (priority << 26) | (0xFEF1 << 8) | 0x21
         for _ in range(300):
-            raw = rng.randrange(1, 0xFB00)
+            raw = rng.randrange(1, 0xFB00)  # every valid value, up to 0xFAFF
             data = bytes([0xFF]) + raw.to_bytes(2, "little") + bytes([0xFF] * 5)
             out = dec.decode(can_id, data, True)
             expect = ref.decode_message(0x18FEF1FE, data)["WheelBasedVehicleSpeed"]
             assert expect > 0
             assert out.kind == "speed" and out.speed_mps == expect / 3.6
+    top = bytes([0xFF, 0xFF, 0xFA, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF])  # raw 0xFAFF = 250.996 km/h, the largest valid value
+    assert (
+        dec.decode(0x18FEF121, top, True).speed_mps
+        == ref.decode_message(0x18FEF1FE, top)["WheelBasedVehicleSpeed"] / 3.6
+    )
     na = bytes([0xFF, 0x00, 0xFB, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF])
     assert dec.decode(0x18FEF121, na, True).kind == "not_available"
     assert dec.decode(0x18FEF121, bytes([0xFF] * 8), True).kind == "not_available"

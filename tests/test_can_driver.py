@@ -116,7 +116,7 @@ def test_unplugged_adapter_shows_in_health_and_is_retried_with_decimation(tmp_pa
             adapter = FakeSlcanAdapter(link)
             assert adapter.wait_open(10), drv.log()
             adapter.inject_many([wheels] * 9)
-            got = collect(speeds, 10, timeout=3)
+            got = collect(speeds, 10, timeout=1.5)
             assert len(got) == 3  # frames 1, 4 and 7 of 9
             assert all(r.msg.speed_mps == (35.28 * 4 / 4) / 3.6 and r.msg.signal == "WHEEL_SPEEDS.mean" for r in got)
             adapter.close()  # unplugged

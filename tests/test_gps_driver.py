@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from datapath import test_data
 from harness import collect, make_config, start, tool_bus, wait_for
 from test_gps_chk import WEEKS_1024_NS, _iso_ns
 
-from datapath import test_data
 from edge import keys
 from edge.bus import Received, Subscription
 from edge.config import load_config
@@ -54,9 +54,11 @@ class Rig:
         assert wait_for(lambda: "device open" in self.proc.log(), 15), self.proc.log()
         assert collect(self.times, 1, 10), "no TimeStatus from the driver"
 
-    def feed(self, data: bytes, chunk: int = 512) -> None:
+    def feed(self, data: bytes, chunk: int = 512, pause_s: float = 0.0) -> None:
         for i in range(0, len(data), chunk):
             self.link.write(data[i : i + chunk])
+            if pause_s:
+                time.sleep(pause_s)
 
     def drain_fixes(self, quiet_s: float = 1.0, timeout: float = 20) -> list[GnssFix]:
         out: list[GnssFix] = []
@@ -159,8 +161,8 @@ def test_corruption_and_unplug_do_not_stop_clean_fixes(tmp_path: Path) -> None:
         rig.link.restore()
         assert wait_for(lambda: rig.proc.log().count("device open") >= 2, 10), rig.proc.log()
         time.sleep(0.3)
-        # the same drive again, shifted one day so its epochs are new, and clean
-        rig.feed(data.replace(b"101015", b"111015"))
+        rig.feed(data)  # the same drive again, clean
+
         after = rig.drain_fixes()
         health = rig.last_health()
         assert rig.proc.popen.poll() is None
@@ -168,7 +170,7 @@ def test_corruption_and_unplug_do_not_stop_clean_fixes(tmp_path: Path) -> None:
         assert rig.close() == 0
     valid_after = [f for f in after if f.valid]
     assert len(valid_after) >= 8, after
-    assert all(f.utc_ns >= 1444521600 * 10**9 for f in valid_after)  # 2015-10-11
+    assert [f.utc_ns for f in valid_after] == sorted({f.utc_ns for f in valid_after})  # one per epoch, in order
     for kind in ("nmea_bad_checksum", "nmea_truncated", "nmea_garbage_bytes", "nmea_nul_bytes", "device"):
         assert health.errors.get(kind, 0) > 0, (kind, health.errors)
     assert health.errors["nmea_bad_checksum"] >= len(lines) // 10 - 5
@@ -210,7 +212,7 @@ def test_recording_holds_the_bytes_read_and_replays(tmp_path: Path) -> None:
     rec_dir = tmp_path / "rec"
     rig = Rig(tmp_path, record={"dir": str(rec_dir), "max_bytes": 700, "max_files": 100})
     try:
-        rig.feed(data)
+        rig.feed(data, chunk=200, pause_s=0.05)
         first = rig.drain_fixes()
     finally:
         assert rig.close() == 0
@@ -222,11 +224,11 @@ def test_recording_holds_the_bytes_read_and_replays(tmp_path: Path) -> None:
     # the recording back through `pothole replay nmea` into a pty that replay creates
     joined = tmp_path / "joined.nmea"
     joined.write_bytes(recorded)
+    (tmp_path / "second").mkdir()
     cfg2 = _config(tmp_path / "second")
     port2 = load_config(cfg2).gnss["main"].port
     bus = tool_bus(cfg2)
-    fixes: Subscription[GnssFix] = bus.subscribe(keys.gnss_fix("sim", "main"), GnssFix, depth=1000)
-    fixes = bus.subscribe(keys.gnss_fix(load_config(cfg2).vehicle.id, "main"), GnssFix, depth=1000)
+    fixes: Subscription[GnssFix] = bus.subscribe(keys.gnss_fix(load_config(cfg2).vehicle.id, "main"), GnssFix, depth=1000)
     replay = start(
         tmp_path, "replay", "replay", "nmea", str(joined), "--to", port2, "--rate", "20", "--hold-s", "2.5",
         stdout=subprocess.PIPE,

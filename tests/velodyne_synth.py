@@ -43,7 +43,7 @@ def expected_points(model_name: str, f: Firings, hz: float = 10.0, second: bool 
     e = np.radians(np.broadcast_to(np.asarray(m.elevation_deg)[None, :], r.shape))
     vo = np.asarray(m.vertical_offset_m)[None, :]
     a = np.radians(az)
-    xy = rq * np.cos(e) - vo * np.sin(e)
-    xyz = np.stack([xy * np.cos(a), -xy * np.sin(a), rq * np.sin(e) + vo * np.cos(e)], axis=-1)
+    xy = rq * np.cos(e)
+    xyz = np.stack([xy * np.cos(a), -xy * np.sin(a), rq * np.sin(e) + vo], axis=-1)
     keep = units > 0
     return xyz[keep], rq[keep]

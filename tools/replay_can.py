@@ -85,7 +85,7 @@ def main(argv: list[str]) -> int:
     if args.interface == "slcan" and not Path(args.channel).exists():
         with FakeSlcanAdapter(args.channel) as adapter:
             print(adapter.link, flush=True)
-            log.info("fake slcan adapter at %s -> %s; waiting for the host", adapter.link, adapter.pty.slave_path)
+            log.info("fake slcan adapter at %s -> %s; waiting for the host", adapter.link, adapter.pty.slave_name)
             deadline = time.monotonic() + args.wait_open_s
             while not stopping and not adapter.wait_open(0.2):
                 if time.monotonic() > deadline:

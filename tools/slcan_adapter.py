@@ -8,23 +8,23 @@ are recorded in :attr:`FakeSlcanAdapter.sent` (accepted only when open with ``O`
 they are refused with BEL and kept in :attr:`FakeSlcanAdapter.refused`). Every command line the host sent is in
 :attr:`FakeSlcanAdapter.commands`, so a test can tell ``L`` from ``O``.
 
-There is no SocketCAN/vcan on the development machines; this is how tests and ``pothole replay can`` reach
+The pty pair and its symlink come from tools/pty_link.py. There is no SocketCAN/vcan on the development
+machines; this is how tests and ``pothole replay can`` reach
 the real driver the way the vehicle would.
 """
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import logging
 import os
 import select
 import threading
 import time
-import tty
-from pathlib import Path
 
 import can
+
+from tools.pty_link import PtyLink
 
 log = logging.getLogger("tools.slcan_adapter")
 
@@ -44,29 +44,6 @@ _BITRATE_CODES = {
 }
 HARDWARE_VERSION = "V1013"  # hardware 10, software 13, as `V` answers
 SERIAL_NUMBER = "NPE01"
-
-
-class PtyLink:
-    """A pseudo-terminal pair in raw mode with a stable symlink to the slave side (replaced if stale)."""
-
-    def __init__(self, link: str | os.PathLike[str]) -> None:
-        self.link = Path(link)
-        self.master_fd, self.slave_fd = os.openpty()
-        tty.setraw(self.slave_fd)  # no echo, no CR/LF translation: the slcan bytes pass unchanged
-        self.slave_path = os.ttyname(self.slave_fd)
-        self.link.parent.mkdir(parents=True, exist_ok=True)
-        if self.link.is_symlink() or self.link.exists():
-            self.link.unlink()
-        os.symlink(self.slave_path, self.link)
-        os.set_blocking(self.master_fd, False)
-
-    def close(self) -> None:
-        with contextlib.suppress(FileNotFoundError):
-            if self.link.is_symlink() and os.readlink(self.link) == self.slave_path:
-                self.link.unlink()
-        for fd in (self.master_fd, self.slave_fd):
-            with contextlib.suppress(OSError):
-                os.close(fd)
 
 
 def frame_line(msg: can.Message) -> bytes:
@@ -102,7 +79,8 @@ class FakeSlcanAdapter:
     """The adapter: a thread answering the host's commands; :meth:`inject` sends frames to the host."""
 
     def __init__(self, link: str | os.PathLike[str]) -> None:
-        self.pty = PtyLink(link)
+        self.pty = PtyLink(link)  # raw pty pair, the link pointing at its slave
+        os.set_blocking(self.pty.master_fd, False)
         self.link = self.pty.link
         self.commands: list[str] = []
         self.sent: list[can.Message] = []
@@ -245,7 +223,7 @@ class FakeSlcanAdapter:
         with self._state:
             self._state.notify_all()
         self._thread.join(1.0)
-        self.pty.close()
+        self.pty.remove()
 
     def __enter__(self) -> FakeSlcanAdapter:
         return self

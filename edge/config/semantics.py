@@ -67,6 +67,9 @@ def check_semantics(cfg: Config) -> list[Problem]:
         _positive(cam.intrinsics.fy, f"camera.{name}.intrinsics.fy", out)
         if not 1 <= cam.jpeg_quality <= 100:
             out.append(Problem(f"camera.{name}.jpeg_quality", "must be in 1..100"))
+        _positive(cam.reconnect_max_s, f"camera.{name}.reconnect_max_s", out)
+        if cam.record_queue_frames < 1:
+            out.append(Problem(f"camera.{name}.record_queue_frames", "must be >= 1"))
     for name, g in cfg.gnss.items():
         _positive(g.baudrate, f"gnss.{name}.baudrate", out)
     for name, c in cfg.can.items():

@@ -44,12 +44,12 @@ class Road:
         self._tree = cKDTree(xy)
         rng = np.random.default_rng([seed, 0x40AD])
         k = 12
-        wl = np.geomspace(0.015, 0.6, k)
+        wl = np.geomspace(0.05, 0.8, k)
         ang = rng.uniform(0, np.pi, k)
         self._kx = 2 * np.pi / wl * np.cos(ang)
         self._ky = 2 * np.pi / wl * np.sin(ang)
         self._ph = rng.uniform(0, 2 * np.pi, k)
-        amp = wl**0.5
+        amp = wl
         self._amp = amp / np.sqrt((amp**2).sum() / 2) * spec.roughness_m  # rms = roughness_m
 
     @property
