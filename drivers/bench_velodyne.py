@@ -7,14 +7,13 @@ HDL-32E dual packet rate itself.
 
 from __future__ import annotations
 
-import select
 import socket
 import threading
 import time
 
 import numpy as np
 
-from drivers.velodyne import VelodyneDriver, drain, open_udp
+from drivers.velodyne import VelodyneDriver, open_udp, receive_once
 from drivers.velodyne_decode import reference_config
 from drivers.velodyne_encode import Firings, encode_sweep
 from drivers.velodyne_models import model
@@ -113,16 +112,18 @@ def _udp_trial(packets: list[bytes], rate: float) -> tuple[int, int, float]:
     th = threading.Thread(target=send, daemon=True)
     c0 = time.thread_time()
     th.start()
+    pos_rx = open_udp("127.0.0.1", 0, 65536)
     idle_since = None
     while True:
-        ready, _, _ = select.select([rx], [], [], 0.05)
-        if ready:
-            drain(rx, drv.on_data, health, "data")
+        before = drv.c.data
+        receive_once(drv, rx, pos_rx, health)
+        if drv.c.data != before:
             idle_since = None
         elif done.is_set():
             idle_since = idle_since or time.monotonic()
-            if time.monotonic() - idle_since > 0.1:
+            if time.monotonic() - idle_since > 0.3:
                 break
+    pos_rx.close()
     cpu = time.thread_time() - c0
     th.join()
     rx.close()

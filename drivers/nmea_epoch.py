@@ -583,4 +583,3 @@ class EpochMerger:
         lat_sd, lon_sd = _float(f[6]), _float(f[7])
         if lat_sd is not None and lon_sd is not None:
             p["h_acc"] = math.hypot(lat_sd, lon_sd)
-

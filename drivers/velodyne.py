@@ -45,6 +45,7 @@ MAX_BATCH = 512  # datagrams drained per socket before looking at the other one
 POSITION_PERIOD_S = 1.0
 PPS_STALE_S = 3.0  # a PPS lock older than this (no position packet since) no longer counts
 NO_DATA_S = 1.0
+BATCH_WAIT_S = 0.002
 
 
 def open_udp(host: str, port: int, rcvbuf: int) -> socket.socket:
@@ -56,8 +57,10 @@ def open_udp(host: str, port: int, rcvbuf: int) -> socket.socket:
     if got < rcvbuf:
         log.warning(
             "receive buffer port=%d requested=%d granted=%d: raise net.core.rmem_max (see docs/velodyne.md)",
-            port, rcvbuf, got,
-        )  # fmt: skip
+            port,
+            rcvbuf,
+            got,
+        )
     s.bind((host, port))
     s.setblocking(False)
     return s
@@ -151,8 +154,11 @@ class VelodyneDriver:
             self._warn_once(
                 f"product{tail.product}",
                 "product byte 0x%02x (%s) disagrees with the configured model %s: decoding as %s",
-                tail.product, named, self.lidar.model, self.lidar.model,
-            )  # fmt: skip
+                tail.product,
+                named,
+                self.lidar.model,
+                self.lidar.model,
+            )
         if self.gaps.observe(tail):
             self.c.scan_gaps += 1
             self.health.error("gap", f"packets missing before device time {tail.toh_us} us")
@@ -270,6 +276,23 @@ def drain(sock: socket.socket, handler: object, health: HealthTracker, kind: str
     return n
 
 
+def receive_once(drv: VelodyneDriver, data_sock: socket.socket, pos_sock: socket.socket, health: HealthTracker) -> None:
+    """One turn of the receive loop: wait (bounded) for datagrams, drain both sockets, flush an idle scan.
+
+    After a partial drain it sleeps BATCH_WAIT_S so that the next turn finds several packets at once: one
+    select and wake-up per few packets instead of per packet (the kernel buffer holds them meanwhile).
+    """
+    ready, _, _ = select.select([data_sock, pos_sock], [], [], SELECT_TIMEOUT_S)
+    n = 0
+    if data_sock in ready:
+        n = drain(data_sock, drv.on_data, health, "data_packets")
+    if pos_sock in ready:
+        drain(pos_sock, drv.on_position, health, "position_packets")
+    drv.flush_if_idle(time.monotonic_ns())
+    if 0 < n < MAX_BATCH:
+        time.sleep(BATCH_WAIT_S)
+
+
 def work(proc: Process, name: str, lidar: LidarConfig) -> None:
     bus = proc.require_bus()
     drv = VelodyneDriver(name, lidar, proc.name, proc.health, bus)
@@ -284,19 +307,18 @@ def work(proc: Process, name: str, lidar: LidarConfig) -> None:
         raise
     log.info(
         "listening host=%s data_port=%d position_port=%d model=%s cut_angle=%.1f record=%s",
-        lidar.host, lidar.data_port, lidar.position_port, lidar.model, lidar.cut_angle_deg,
+        lidar.host,
+        lidar.data_port,
+        lidar.position_port,
+        lidar.model,
+        lidar.cut_angle_deg,
         lidar.record.dir if lidar.record else "off",
-    )  # fmt: skip
+    )
     try:
         while proc.running:
             proc.progress()
-            ready, _, _ = select.select([data_sock, pos_sock], [], [], SELECT_TIMEOUT_S)
-            if data_sock in ready:
-                drain(data_sock, drv.on_data, proc.health, "data_packets")
-            if pos_sock in ready:
-                drain(pos_sock, drv.on_position, proc.health, "position_packets")
+            receive_once(drv, data_sock, pos_sock, proc.health)
             now = time.monotonic_ns()
-            drv.flush_if_idle(now)
             proc.health.set_device("receiving" if now - drv.last_data_mono < NO_DATA_S * 1e9 else "no data")
     finally:
         data_sock.close()
@@ -304,12 +326,20 @@ def work(proc: Process, name: str, lidar: LidarConfig) -> None:
         drv.close()
         log.info(
             "stopped data=%d position=%d malformed=%d gaps=%d missing=%d scans=%d",
-            drv.c.data, drv.c.position, drv.c.malformed, drv.gaps.gaps, drv.gaps.missing, drv.c.scans,
-        )  # fmt: skip
+            drv.c.data,
+            drv.c.position,
+            drv.c.malformed,
+            drv.gaps.gaps,
+            drv.gaps.missing,
+            drv.c.scans,
+        )
 
 
 def run(cfg: Config, name: str, args: argparse.Namespace) -> int:
     lidar = cfg.lidar[name]
     return run_process(
-        f"driver-velodyne-{name}", cfg, lambda proc: work(proc, name, lidar), log_level=getattr(args, "log_level", "INFO")
+        f"driver-velodyne-{name}",
+        cfg,
+        lambda proc: work(proc, name, lidar),
+        log_level=getattr(args, "log_level", "INFO"),
     )

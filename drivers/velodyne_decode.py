@@ -31,7 +31,11 @@ from drivers.velodyne_models import (
 
 HOUR_US = 3_600_000_000
 HOUR_NS = 3_600_000_000_000
-_VD_MODEL: dict[ModelName, vd.Model] = {"VLP-16": vd.Model.VLP16, "VLP-32C": vd.Model.VLP32C, "HDL-32E": vd.Model.HDL32E}
+_VD_MODEL: dict[ModelName, vd.Model] = {
+    "VLP-16": vd.Model.VLP16,
+    "VLP-32C": vd.Model.VLP32C,
+    "HDL-32E": vd.Model.HDL32E,
+}
 _FLAGS = BLOCK_FLAG[:1] * 12, BLOCK_FLAG[1:] * 12
 _TAIL = struct.Struct("<IBB")  # device time (us past the hour), return mode, product
 _AZ = struct.Struct("<H")
@@ -60,7 +64,9 @@ class PacketTail:
     @classmethod
     def parse(cls, data: bytes) -> PacketTail:
         toh, mode, product = _TAIL.unpack_from(data, 1200)
-        return cls(toh, RETURN_MODE_OF_BYTE.get(mode), product, _AZ.unpack_from(data, 2)[0], _AZ.unpack_from(data, 1102)[0])
+        return cls(
+            toh, RETURN_MODE_OF_BYTE.get(mode), product, _AZ.unpack_from(data, 2)[0], _AZ.unpack_from(data, 1102)[0]
+        )
 
 
 class GapCounter:

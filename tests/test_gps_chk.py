@@ -166,9 +166,7 @@ def compare(name: str, root: Path | None = None) -> Agreement:
                     why.append("no time")
                 elif got != want and not (name == "rst39" and (want - got) % WEEKS_1024_NS == 0):
                     why.append(f"time {tpv['time']} != {got}")
-            if "lat" in tpv and not (
-                _close(tpv["lat"], mine.lat_deg, 1e-7) and _close(tpv["lon"], mine.lon_deg, 1e-7)
-            ):
+            if "lat" in tpv and not (_close(tpv["lat"], mine.lat_deg, 1e-7) and _close(tpv["lon"], mine.lon_deg, 1e-7)):
                 why.append(f"latlon {tpv['lat']},{tpv['lon']} != {mine.lat_deg},{mine.lon_deg}")
             if "alt" in tpv and not _close(tpv["alt"], mine.alt_m, 1e-3):
                 why.append(f"alt {tpv['alt']} != {mine.alt_m}")

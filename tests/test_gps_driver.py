@@ -45,7 +45,9 @@ class Rig:
         self.vehicle = cfg.vehicle.id
         self.link = PtyLink(self.port)
         self.bus = tool_bus(self.cfgpath)
-        self.fixes: Subscription[GnssFix] = self.bus.subscribe(keys.gnss_fix(self.vehicle, "main"), GnssFix, depth=10_000)
+        self.fixes: Subscription[GnssFix] = self.bus.subscribe(
+            keys.gnss_fix(self.vehicle, "main"), GnssFix, depth=10_000
+        )
         self.times: Subscription[TimeStatus] = self.bus.subscribe(
             keys.gnss_time(self.vehicle, "main"), TimeStatus, depth=10_000
         )
@@ -228,7 +230,9 @@ def test_recording_holds_the_bytes_read_and_replays(tmp_path: Path) -> None:
     cfg2 = _config(tmp_path / "second")
     port2 = load_config(cfg2).gnss["main"].port
     bus = tool_bus(cfg2)
-    fixes: Subscription[GnssFix] = bus.subscribe(keys.gnss_fix(load_config(cfg2).vehicle.id, "main"), GnssFix, depth=1000)
+    fixes: Subscription[GnssFix] = bus.subscribe(
+        keys.gnss_fix(load_config(cfg2).vehicle.id, "main"), GnssFix, depth=1000
+    )
     replay = start(
         tmp_path, "replay", "replay", "nmea", str(joined), "--to", port2, "--rate", "20", "--hold-s", "2.5",
         stdout=subprocess.PIPE,

@@ -22,7 +22,7 @@ GGA = sentence("GNGGA,091232.000,4813.0535,N,00824.8697,E,1,12,0.7,765.8,M,47.4,
 
 def test_partial_reads_nuls_missing_cr_and_garbage() -> None:
     fr = NmeaFramer()
-    raw = (b"\x00\x00" + RMC.encode() + b"\n" + b"\xff\xfe junk" + GGA.encode() + b"\r\n")
+    raw = b"\x00\x00" + RMC.encode() + b"\n" + b"\xff\xfe junk" + GGA.encode() + b"\r\n"
     out: list[str] = []
     for b in raw:
         out += fr.feed(bytes([b]))

@@ -28,8 +28,15 @@ NEBULA = "nebula_vlp16_1673400471837873222.derived.pcap"
 
 
 def lidar(model_name: str, **kw: object) -> LidarConfig:
-    return LidarConfig(model=model_name, host="127.0.0.1", data_port=1, position_port=2,  # type: ignore[arg-type]
-                       sensor_subnet="0.0.0.0/0", extrinsic=Extrinsic(xyz_m=(0, 0, 0), rpy_deg=(0, 0, 0)), **kw)
+    return LidarConfig(
+        model=model_name,
+        host="127.0.0.1",
+        data_port=1,
+        position_port=2,  # type: ignore[arg-type]
+        sensor_subnet="0.0.0.0/0",
+        extrinsic=Extrinsic(xyz_m=(0, 0, 0), rpy_deg=(0, 0, 0)),
+        **kw,
+    )
 
 
 def feed(drv: VelodyneDriver, payloads: list[tuple[bool, bytes]], t0: float = 1000.0, dt_s: float = 0.0005) -> None:
@@ -45,7 +52,9 @@ def read_pcd(path: Path) -> np.ndarray:
     header = raw[:end].decode().splitlines()
     fields = dict((ln.split()[0], ln.split()[1:]) for ln in header if ln and not ln.startswith("#"))
     kinds = {("F", "4"): "<f4", ("U", "1"): "u1", ("U", "2"): "<u2", ("U", "4"): "<u4"}
-    dtype = np.dtype([(n, kinds[(t, s)]) for n, t, s in zip(fields["FIELDS"], fields["TYPE"], fields["SIZE"], strict=True)])
+    dtype = np.dtype(
+        [(n, kinds[(t, s)]) for n, t, s in zip(fields["FIELDS"], fields["TYPE"], fields["SIZE"], strict=True)]
+    )
     return np.frombuffer(raw, dtype=dtype, count=int(fields["POINTS"][0]), offset=end)
 
 
@@ -122,8 +131,10 @@ def test_nebula_dual_return_matches_its_ground_truth_cloud() -> None:
     d_gt, _ = cKDTree(xyz).query(gt)
     d_us, _ = cKDTree(gt).query(xyz)
     median = float(np.median(d_gt))
-    print(f"nebula VLP-16 dual: {len(xyz)} points vs {len(gt)}; median NN {median * 1000:.2f} mm "
-          f"(ours->truth {np.median(d_us) * 1000:.2f} mm, p95 {np.percentile(d_gt, 95) * 1000:.2f} mm)")
+    print(
+        f"nebula VLP-16 dual: {len(xyz)} points vs {len(gt)}; median NN {median * 1000:.2f} mm "
+        f"(ours->truth {np.median(d_us) * 1000:.2f} mm, p95 {np.percentile(d_gt, 95) * 1000:.2f} mm)"
+    )
     assert median <= 0.01
     assert abs(len(xyz) - len(gt)) / len(gt) < 0.02
     # nebula has no vertical offsets: with them removed the clouds agree to the 2 mm range unit

@@ -31,7 +31,9 @@ def assert_same_scans(scans: list, ref: list[np.ndarray]) -> None:
 
 
 @pytest.mark.parametrize(("name", "model", "n"), CAPTURES)
-def test_capture_replayed_into_the_driver_equals_velodyne_decoder(tmp_path: Path, name: str, model: str, n: int) -> None:
+def test_capture_replayed_into_the_driver_equals_velodyne_decoder(
+    tmp_path: Path, name: str, model: str, n: int
+) -> None:
     pcap = test_data("velodyne", name)
     ref = reference_scans(pcap, model)
     assert len(ref) == n

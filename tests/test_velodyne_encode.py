@@ -122,5 +122,7 @@ def test_model_tables_equal_velodyne_decoders_calibrations() -> None:
         rot = -np.radians(m.azimuth_offset_deg)
         assert np.allclose([float(v) for v in re.findall(r"vert_correction: (\S+)", text)], vert, atol=2e-6)
         assert np.allclose([float(v) for v in re.findall(r"rot_correction: (\S+)", text)], rot, atol=2e-6)
-        assert np.allclose([float(v) for v in re.findall(r"vert_offset_correction: (\S+)", text)], m.vertical_offset_m, atol=1e-7)
+        assert np.allclose(
+            [float(v) for v in re.findall(r"vert_offset_correction: (\S+)", text)], m.vertical_offset_m, atol=1e-7
+        )
         assert float(re.findall(r"distance_resolution: (\S+)", text)[0]) == pytest.approx(m.distance_unit_m)

@@ -35,8 +35,15 @@ def lidar_patch(model: str, **fields: Any) -> Any:
     return patch
 
 
-def run_driver(tmp_path: Path, pcaps: list[Path], model: str, expect_scans: int, rate: float = 4.0,
-               label: str = "velodyne", **fields: Any) -> DriverRun:
+def run_driver(
+    tmp_path: Path,
+    pcaps: list[Path],
+    model: str,
+    expect_scans: int,
+    rate: float = 4.0,
+    label: str = "velodyne",
+    **fields: Any,
+) -> DriverRun:
     """Start `pothole driver velodyne --name roof`, replay ``pcaps`` into it over UDP, stop it with SIGTERM."""
     cfg_path = make_config(tmp_path, lidar_patch(model, **fields), name=f"{label}.toml")
     cfg = load_config(cfg_path)
@@ -48,14 +55,22 @@ def run_driver(tmp_path: Path, pcaps: list[Path], model: str, expect_scans: int,
         hsub = bus.subscribe(keys.health(cfg.vehicle.id, proc_name), Health, latest=False)
         proc = start(tmp_path, label, "driver", "velodyne", "--name", "roof", "--config", str(cfg_path))
         try:
+
             def bound() -> bool:  # the sockets are bound once the driver reports a device state
                 r = hsub.recv(timeout=0.2)
                 return r is not None and r.msg.device_state in ("no data", "receiving")
 
             assert wait_for(bound, 20), f"the driver did not come up:\n{proc.log()}"
             for pcap in pcaps:
-                argv = [str(pcap), "--rate", str(rate), "--data-port", str(lidar.data_port),
-                        "--position-port", str(lidar.position_port)]
+                argv = [
+                    str(pcap),
+                    "--rate",
+                    str(rate),
+                    "--data-port",
+                    str(lidar.data_port),
+                    "--position-port",
+                    str(lidar.position_port),
+                ]
                 assert replay_main(argv) == 0
             scans: list[LidarScan] = []
             wait_for(lambda: bool(scans.extend(r.msg for r in sub.drain())) or len(scans) >= expect_scans, 10)
@@ -68,7 +83,8 @@ def run_driver(tmp_path: Path, pcaps: list[Path], model: str, expect_scans: int,
     return DriverRun(scans, positions, healths[-1] if healths else None, proc.log(), rc, cfg_path)
 
 
-def reference_scans(pcap: Path, model: str, cut_angle_deg: float = 0.0, min_range_m: float = 0.5,
-                    max_range_m: float = 120.0) -> list[np.ndarray]:
+def reference_scans(
+    pcap: Path, model: str, cut_angle_deg: float = 0.0, min_range_m: float = 0.5, max_range_m: float = 120.0
+) -> list[np.ndarray]:
     """velodyne-decoder's own decode of the file, with the driver's settings."""
     return [r.points for r in vd.read_pcap(str(pcap), reference_config(model, cut_angle_deg, min_range_m, max_range_m))]

@@ -178,11 +178,23 @@ class TrackerConfig(Section):
     alert_horizon_s: float = 8.0
     gate_m: float = 1.5
     repaired_after_passes: int = 3
+    alert_min_confidence: float = 0.5  # a "new" alert needs an observation at least this confident
+    path_half_width_m: float = 1.5  # "in the driving path": |lateral offset| at most this
+    pass_margin_m: float = 1.0  # a track is final once it is this far behind the rear axle
+    view_min_x_m: float = 4.0  # the road the sensors see: x in [view_min_x_m, view_max_x_m] ...
+    view_max_x_m: float = 15.0
+    view_half_width_m: float = 2.5  # ... and |y| at most this
+    max_fix_gap_s: float = 1.5  # fixes further apart than this are not interpolated (dead reckoning instead)
+    gnss_sigma_m: float = 2.5  # horizontal 1-sigma of a fix that reports no accuracy (h_acc_m / hdop)
+    dead_reckoning_drift: float = 0.02  # added 1-sigma per metre travelled without GNSS
+    drive_track_period_s: float = 1.0  # one drive-track point per this many seconds
 
 
 class QueueConfig(Section):
     path: str
     evidence_max_bytes: int = 512 * 1024 * 1024
+    max_db_bytes: int = 0  # a hard cap on the database file (PRAGMA max_page_count); 0: only the disk's size
+    min_free_disk_bytes: int = 64 * 1024 * 1024  # below this free space, evidence of synced records is shed
 
 
 class SyncTarget(Section):
