@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "measure": ("tools.measure", "measure potholes in a point cloud file (3D-profile method)"),
     "replay": ("edge.cli.cmd_replay", "replay a recording (pcap, nmea, can) into the real interfaces"),
     "demo": ("edge.cli.cmd_demo", "run the simulated vehicle end to end and print the report"),
+    "sim": ("tools.sim.cli", "render and play simulated drives"),
+    "eval": ("tools.eval_cmd", "match found potholes against the simulator's truth"),
     "install-systemd": ("tools.install_systemd", "write the systemd units, sysusers and tmpfiles entries"),
 }
 

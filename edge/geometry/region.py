@@ -17,18 +17,25 @@ from edge.geometry.errors import GeometryError
 FOUR = ndimage.generate_binary_structure(2, 1)
 
 
-def smooth_depth(depth: np.ndarray, weights: np.ndarray | None = None, *, size: int = 3) -> np.ndarray:
-    """Normalised box smoothing of a depth grid (NaN cells carry no weight; result NaN where no support)."""
+def _smoothed(depth: np.ndarray, weights: np.ndarray | None, size: int, fill: float) -> np.ndarray:
     d = np.asarray(depth, dtype=np.float64)
     valid = np.isfinite(d)
-    w = valid.astype(np.float64) if weights is None else np.where(valid, np.asarray(weights, dtype=np.float64), 0.0)
-    num = cv2.boxFilter(np.where(valid, d, 0.0) * w, -1, (size, size), normalize=False,
-                        borderType=cv2.BORDER_CONSTANT)
+    if weights is None:
+        w = valid.astype(np.float64)
+        dw = np.where(valid, d, 0.0)
+    else:
+        w = np.where(valid, np.asarray(weights, dtype=np.float64), 0.0)
+        dw = np.where(valid, d, 0.0) * w
+    num = cv2.boxFilter(dw, -1, (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
     den = cv2.boxFilter(w, -1, (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    out = np.full(d.shape, np.nan)
-    ok = (den > 0) & valid
-    out[ok] = num[ok] / den[ok]
+    out = np.full(d.shape, fill)
+    np.divide(num, den, out=out, where=(den > 0) & valid)
     return out
+
+
+def smooth_depth(depth: np.ndarray, weights: np.ndarray | None = None, *, size: int = 3) -> np.ndarray:
+    """Normalised box smoothing of a depth grid (NaN cells carry no weight; result NaN where no support)."""
+    return _smoothed(depth, weights, size, np.nan)
 
 
 def find_seeds(depth: np.ndarray, *, seed_depth: float, weights: np.ndarray | None = None) -> list[tuple[int, int]]:
@@ -36,10 +43,10 @@ def find_seeds(depth: np.ndarray, *, seed_depth: float, weights: np.ndarray | No
     d = np.asarray(depth, dtype=np.float64)
     if d.ndim != 2:
         raise GeometryError(f"depth grid must be 2-D; got shape {d.shape}")
-    sm = smooth_depth(d, weights)
-    filled = np.where(np.isfinite(sm), sm, -np.inf)
-    local_max = filled >= ndimage.maximum_filter(filled, size=3, mode="constant", cval=-np.inf)
-    cand = local_max & (filled > seed_depth)
+    filled = _smoothed(d, weights, 3, -np.inf)  # smoothed depth, -inf where it has no support
+    # 3 x 3 maximum with a -inf border (OpenCV's default dilate border is the type's lowest value)
+    neigh_max = cv2.dilate(filled, np.ones((3, 3), np.uint8))
+    cand = (filled > seed_depth) & (filled >= neigh_max)
     ii, jj = np.nonzero(cand)
     order = np.argsort(-filled[ii, jj], kind="stable")
     return [(int(ii[k]), int(jj[k])) for k in order]
@@ -63,7 +70,7 @@ def grow_regions(
 ) -> list[tuple[tuple[int, int], np.ndarray]]:
     """One region per distinct grown component (in seed order), each as (seed, mask)."""
     d = np.asarray(depth, dtype=np.float64)
-    above = np.isfinite(d) & (d > threshold)
+    above = d > threshold  # NaN compares False
     labels, _ = ndimage.label(above, structure=FOUR)
     out: list[tuple[tuple[int, int], np.ndarray]] = []
     seen: set[int] = set()

@@ -9,6 +9,7 @@ what it does.
 from __future__ import annotations
 
 import sqlite3
+from typing import Any
 
 import sqlite_utils
 
@@ -18,8 +19,20 @@ SCHEMA_VERSION = 2
 OUTBOX_STATES = ("pending", "leased", "delivered", "failed", "superseded")
 
 
+def _create(db: sqlite_utils.Database, name: str, columns: dict[str, Any], **kw: Any) -> None:
+    """CREATE TABLE from sqlite-utils' SQL, executed in the caller's transaction (sqlite-utils' own
+    create() would commit it)."""
+    db.conn.execute(db.create_table_sql(name, columns, **kw))
+
+
+def _index(db: sqlite_utils.Database, table: str, columns: list[str], name: str | None = None) -> None:
+    index = name or f"idx_{table}_{'_'.join(columns)}"
+    cols = ", ".join(f'"{c}"' for c in columns)
+    db.conn.execute(f'CREATE INDEX "{index}" ON "{table}" ({cols})')
+
+
 def _v1(db: sqlite_utils.Database) -> None:
-    db["potholes"].create(
+    _create(db, "potholes", 
         {
             "uuid": str,
             "revision": int,
@@ -51,8 +64,8 @@ def _v1(db: sqlite_utils.Database) -> None:
         pk="uuid",
         not_null={"uuid", "revision", "lat_deg", "lon_deg", "status"},
     )
-    db["potholes"].create_index(["lat_deg", "lon_deg"], index_name="potholes_latlon")
-    db["measurements"].create(
+    _index(db, "potholes", ["lat_deg", "lon_deg"], "potholes_latlon")
+    _create(db, "measurements", 
         {
             "id": int,
             "pothole_uuid": str,
@@ -74,8 +87,8 @@ def _v1(db: sqlite_utils.Database) -> None:
         pk="id",
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
-    db["measurements"].create_index(["pothole_uuid", "revision"])
-    db["observations"].create(
+    _index(db, "measurements", ["pothole_uuid", "revision"])
+    _create(db, "observations", 
         {
             "id": int,
             "pothole_uuid": str,
@@ -100,14 +113,14 @@ def _v1(db: sqlite_utils.Database) -> None:
         pk="id",
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
-    db["observations"].create_index(["pothole_uuid"])
-    db["evidence"].create(
+    _index(db, "observations", ["pothole_uuid"])
+    _create(db, "evidence", 
         {"id": int, "pothole_uuid": str, "revision": int, "stamp_ns": int, "bytes": int, "jpeg": bytes},
         pk="id",
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
-    db["evidence"].create_index(["pothole_uuid"])
-    db["provenance"].create(
+    _index(db, "evidence", ["pothole_uuid"])
+    _create(db, "provenance", 
         {
             "pothole_uuid": str,
             "revision": int,
@@ -123,7 +136,7 @@ def _v1(db: sqlite_utils.Database) -> None:
         pk=("pothole_uuid", "revision"),
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
-    db["outbox"].create(
+    _create(db, "outbox", 
         {
             "target": str,
             "pothole_uuid": str,
@@ -140,8 +153,8 @@ def _v1(db: sqlite_utils.Database) -> None:
         defaults={"state": "pending", "attempts": 0},
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
-    db["outbox"].create_index(["target", "state", "lease_until_ns"], index_name="outbox_claim")
-    db["drive_tracks"].create(
+    _index(db, "outbox", ["target", "state", "lease_until_ns"], "outbox_claim")
+    _create(db, "drive_tracks", 
         {
             "id": int,
             "drive_id": str,
@@ -156,12 +169,12 @@ def _v1(db: sqlite_utils.Database) -> None:
         },
         pk="id",
     )
-    db["drive_tracks"].create_index(["drive_id", "start_ns"])
+    _index(db, "drive_tracks", ["drive_id", "start_ns"])
 
 
 def _v2(db: sqlite_utils.Database) -> None:
     # delivery state of drive tracks per sync target (the same lease protocol as the outbox)
-    db["drive_track_outbox"].create(
+    _create(db, "drive_track_outbox", 
         {
             "target": str,
             "track_id": int,

@@ -1,0 +1,75 @@
+"""`pothole eval`: match found potholes against the simulator's truth.
+
+    pothole eval --truth truth.json --found found.json [--json]
+    pothole eval --drives N --speeds 30,40,50 [--seed S] [--pipeline fusion|mono|both] [--json]
+
+The first scores one list of found potholes (format: tools/sim/matcher.py, docs/sim.md). The second renders
+N random drives per speed, plays each through the whole system with `sim play` and aggregates per pipeline;
+a pipeline whose service does not exist yet reports null. Exit 0 when the run completed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from typing import Any
+
+log = logging.getLogger("tools.eval")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--truth", help="truth.json of a rendered drive")
+    parser.add_argument("--found", help="found potholes (a JSON list)")
+    parser.add_argument("--drives", type=int, default=None, help="random drives per speed")
+    parser.add_argument("--speeds", default="30,40,50", help="comma list of speeds, mph")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--potholes", type=int, default=12, help="potholes per random drive")
+    parser.add_argument("--pipeline", choices=("fusion", "mono", "both"), default="both")
+    parser.add_argument("--rate", type=float, default=1.0, help="sim play rate")
+    parser.add_argument("--work", default=None, help="folder for rendered drives (cached by their inputs)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _print(obj: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(obj, sort_keys=True))
+        return
+    for k, v in obj.items():
+        print(f"{k:28s} {v}")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s %(message)s")  # fmt: skip
+    from tools.sim import matcher, truth
+
+    if args.truth or args.found:
+        if not (args.truth and args.found):
+            log.error("--truth and --found go together")
+            return 2
+        try:
+            tr = truth.read(args.truth)
+            found = matcher.read_found(args.found)
+        except ValueError as e:
+            log.error("%s", e)
+            return 2
+        _print(matcher.summarise([matcher.match(tr, found)]), args.json)
+        return 0
+    if args.drives is None:
+        log.error("give --truth and --found, or --drives N")
+        return 2
+    from tools.sim.evaluate import evaluate
+
+    try:
+        speeds = [float(s) for s in args.speeds.split(",") if s.strip()]
+    except ValueError:
+        log.error("--speeds must be a comma list of numbers, got %r", args.speeds)
+        return 2
+    result = evaluate(args, speeds)
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        print(json.dumps(result, indent=1, sort_keys=True))
+    return 0
