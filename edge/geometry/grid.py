@@ -105,10 +105,10 @@ def _fill_nan(values: np.ndarray, valid: np.ndarray, iterations: int, min_neighb
     """Fill invalid cells with the mean of their valid 8-neighbours, growing inwards ``iterations`` times."""
     ok = np.asarray(valid, dtype=bool)
     n_bad = ok.size - int(np.count_nonzero(ok))
-    if n_bad == 0:
-        return np.array(values, dtype=np.float64)
-    if 8 * n_bad <= ok.size:  # few gaps: visit only them
-        return _fill_nan_sparse(values, ok, iterations, min_neighbours)
+    if 8 * n_bad <= ok.size:  # few gaps (or none): visit only them
+        out = np.array(values, dtype=np.float64)
+        fill_nan_inplace(out, ok, iterations, min_neighbours)
+        return out
     out = np.where(ok, values, 0.0)
     for _ in range(iterations):
         s = cv2.filter2D(out, -1, _NEIGH8, borderType=cv2.BORDER_CONSTANT)
@@ -121,35 +121,39 @@ def _fill_nan(values: np.ndarray, valid: np.ndarray, iterations: int, min_neighb
     return np.where(ok, out, np.nan)
 
 
-def _fill_nan_sparse(values: np.ndarray, ok: np.ndarray, iterations: int, min_neighbours: int) -> np.ndarray:
-    """:func:`_fill_nan` visiting only the invalid cells. The 8 neighbours are summed in the row-major
-    order of OpenCV's 3 x 3 ``filter2D`` (invalid ones as 0), so the filled values are the same."""
+def fill_nan_inplace(out: np.ndarray, ok: np.ndarray, iterations: int, min_neighbours: int) -> np.ndarray:
+    """:func:`_fill_nan` in place on a C-contiguous float64 grid ``out`` (any value where not ``ok``), visiting
+    only the invalid cells; returns the flat indices of the cells it filled. The 8 neighbours are summed
+    in the row-major order of OpenCV's 3 x 3 ``filter2D`` (invalid ones as 0), so the values are the same."""
     m, n = ok.shape
     w = n + 2
-    val = np.zeros((m + 2, w))
-    np.copyto(val[1:-1, 1:-1], values, where=ok)
     have = np.zeros((m + 2, w), dtype=np.int8)
     have[1:-1, 1:-1] = ok
     bad = np.flatnonzero(~ok)
-    cand = bad + (bad // n) * 2 + (w + 1)  # flat indices in the padded grid
-    offsets = (-w - 1, -w, -w + 1, -1, 1, w - 1, w, w + 1)
-    vflat, hflat = val.reshape(-1), have.reshape(-1)
+    if bad.size == 0:
+        return bad
+    pad = bad + (bad // n) * 2 + (w + 1)  # flat indices in the padded validity grid
+    offsets = np.array([-w - 1, -w, -w + 1, -1, 1, w - 1, w, w + 1])[:, None]
+    shifts = np.array([-n - 1, -n, -n + 1, -1, 1, n - 1, n, n + 1])[:, None]
+    vflat, hflat = out.reshape(-1), have.reshape(-1)
+    done: list[np.ndarray] = []
     for _ in range(iterations):
-        nb = cand[:, None] + np.array(offsets)
-        vals = vflat[nb]
-        s = vals[:, 0]
+        nb_ok = hflat[pad + offsets].view(bool)  # (8, k): neighbour valid
+        vals = np.where(nb_ok, vflat[np.clip(bad + shifts, 0, vflat.size - 1)], 0.0)
+        s = vals[0]
         for k in range(1, 8):
-            s = s + vals[:, k]
-        c = hflat[nb].sum(axis=1)
+            s = s + vals[k]
+        c = np.count_nonzero(nb_ok, axis=0).astype(np.float64)
         new = c >= min_neighbours - 0.5
         if not new.any():
             break
-        idx = cand[new]
-        vflat[idx] = s[new] / c[new]
-        hflat[idx] = 1
-        cand = cand[~new]
-    vflat[cand] = np.nan
-    return val[1:-1, 1:-1].copy()
+        vflat[bad[new]] = s[new] / c[new]
+        hflat[pad[new]] = 1
+        done.append(bad[new])
+        keep = ~new
+        bad, pad = bad[keep], pad[keep]
+    vflat[bad] = np.nan
+    return np.concatenate(done) if done else bad[:0]
 
 
 def fill_gaps(height: np.ndarray, observed: np.ndarray, *, iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:

@@ -6,11 +6,14 @@ was fitted in); the signed distance is positive above the plane, so a pothole's 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from edge.geometry.errors import DegenerateCloudError, EmptyCloudError, GeometryError
+
+_SCORE_BLOCK = 64  # score points per block of the RANSAC scoring (64 x 200 hypotheses: 100 kB)
 
 
 @dataclass(frozen=True)
@@ -86,22 +89,50 @@ def ransac_plane(
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise GeometryError(f"ransac_plane needs (N, 3) points; got shape {p.shape}")
-    if not np.isfinite(p).all():
-        raise GeometryError("ransac_plane got non-finite points")
     npts = p.shape[0]
+    if npts and not (np.isfinite(p.min()) and np.isfinite(p.max())):  # min/max propagate NaN
+        raise GeometryError("ransac_plane got non-finite points")
+    w = np.ones(npts) if weights is None else np.asarray(weights, dtype=np.float64)
+
+    def take(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return p[idx], w[idx]
+
+    plane, sigma, thr = ransac_core(
+        take, npts, threshold=threshold, rng=rng, iterations=iterations, max_score_points=max_score_points,
+        max_refit_points=max_refit_points, refits=refits, sigma_k=sigma_k, min_threshold=min_threshold,
+    )
+    sd = p @ plane.normal
+    sd += plane.offset
+    inl_all = np.abs(sd, out=sd) <= thr
+    return PlaneFit(plane=plane, inliers=inl_all, sigma=sigma, threshold=thr)
+
+
+def ransac_core(
+    take: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    npts: int,
+    *,
+    threshold: float,
+    rng: np.random.Generator | int | None = 0,
+    iterations: int = 100,
+    max_score_points: int = 1500,
+    max_refit_points: int = 20000,
+    refits: int = 2,
+    sigma_k: float = 3.0,
+    min_threshold: float = 0.0,
+) -> tuple[Plane, float, float]:
+    """:func:`ransac_plane` on ``npts`` (finite) points given by ``take(indices) -> (points, weights)``,
+    so a caller need not build them all (a height grid's cells); returns (plane, sigma, threshold)."""
     if npts < 3:
         raise EmptyCloudError(f"a plane needs at least 3 points; got {npts}")
     if threshold <= 0:
         raise GeometryError(f"RANSAC threshold must be > 0; got {threshold}")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    w = np.ones(npts) if weights is None else np.asarray(weights, dtype=np.float64)
     score_idx = gen.choice(npts, size=max_score_points, replace=False) if npts > max_score_points else None
-    ps = p if score_idx is None else p[score_idx]
-    ws = w if score_idx is None else w[score_idx]
+    ps, ws = take(np.arange(npts) if score_idx is None else score_idx)
     samples = np.stack([gen.choice(npts, size=3, replace=False) for _ in range(iterations)]) if npts < 64 else (
         gen.integers(0, npts, size=(iterations, 3))
     )
-    a, b, c = p[samples[:, 0]], p[samples[:, 1]], p[samples[:, 2]]
+    a, b, c = (take(samples[:, k])[0] for k in range(3))
     normals = np.cross(b - a, c - a)
     norms = np.linalg.norm(normals, axis=1)
     span = float(np.max(np.linalg.norm(b - a, axis=1)))
@@ -110,13 +141,19 @@ def ransac_plane(
         raise DegenerateCloudError("every RANSAC sample was collinear: the points span no plane")
     normals = normals[good] / norms[good, None]
     offsets = -np.einsum("ij,ij->i", normals, a[good])
-    dist = np.abs(ps @ normals.T + offsets)  # (n_score, n_hyp)
-    scores = ws @ (dist <= threshold)
+    # weighted inlier count of each hypothesis, over blocks of score points (small reused buffers)
+    scores = np.zeros(normals.shape[0])
+    normals_t = normals.T
+    for k in range(0, ps.shape[0], _SCORE_BLOCK):
+        dist = ps[k : k + _SCORE_BLOCK] @ normals_t  # (block, n_hyp)
+        dist += offsets
+        np.abs(dist, out=dist)
+        scores += ws[k : k + _SCORE_BLOCK] @ np.less_equal(dist, threshold, out=dist)  # 1.0 / 0.0 each
     best = int(np.argmax(scores))
     plane = _oriented(normals[best], float(offsets[best]))
     # refits use at most ~max_refit_points points (a regular stride: deterministic, spatially even)
     stride = max(1, npts // max_refit_points)
-    ps_r, w_r = p[::stride], w[::stride]
+    ps_r, w_r = take(np.arange(0, npts, stride))
     inl = np.abs(plane.signed_distance(ps_r)) <= threshold
     thr = threshold
     for _ in range(max(refits, 1)):
@@ -135,5 +172,4 @@ def ransac_plane(
         inl = new
     res_r = np.abs(plane.signed_distance(ps_r))
     sigma = 1.4826 * float(np.median(res_r[inl])) if inl.any() else float("nan")
-    inl_all = np.abs(plane.signed_distance(p)) <= thr
-    return PlaneFit(plane=plane, inliers=inl_all, sigma=sigma, threshold=thr)
+    return plane, sigma, thr

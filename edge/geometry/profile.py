@@ -24,14 +24,15 @@ import numpy as np
 
 from edge.geometry.depth import max_depth_grid
 from edge.geometry.errors import DegenerateCloudError, EmptyCloudError, GeometryError
-from edge.geometry.grid import HeightGrid, fill_gaps, vectorise
+from edge.geometry.grid import HeightGrid, fill_nan_inplace, vectorise
 from edge.geometry.pca import Alignment, pca_align_checked, plane_align
-from edge.geometry.plane import Plane, ransac_plane
-from edge.geometry.region import find_seeds, grow_regions
+from edge.geometry.plane import Plane, ransac_core
+from edge.geometry.region import grow_regions, seeds_weighted
 from edge.geometry.shape import (
     boundary_cells,
     grid_volume,
     hull_volume,
+    lower_hull_candidates,
     min_area_rect,
     outline_polygon,
     region_area,
@@ -134,6 +135,19 @@ def local_noise_sigma(height: np.ndarray, observed: np.ndarray) -> float:
     return 1.4826 * float(np.median(np.abs(h[sel] - med[sel]))) / 1.08
 
 
+def _median_observed(cnt: np.ndarray, obs: np.ndarray, n_obs: int) -> float:
+    """``np.median(cnt[obs])`` for an integer grid that is 0 off ``obs`` (a histogram when small and >= 0)."""
+    lo, hi = int(cnt.min()), int(cnt.max())
+    if lo < 0 or hi > 1_000_000:
+        return float(np.median(cnt[obs]))
+    hist = np.bincount(cnt.reshape(-1), minlength=1)
+    hist[0] -= cnt.size - n_obs  # the unobserved cells
+    cum = np.cumsum(hist)
+    a = int(np.searchsorted(cum, (n_obs - 1) // 2, side="right"))
+    b = int(np.searchsorted(cum, n_obs // 2, side="right"))
+    return 0.5 * (a + b)
+
+
 def measure_grid(
     height: np.ndarray,
     observed: np.ndarray,
@@ -161,31 +175,43 @@ def measure_grid(
     if not (np.isfinite(step_m) and step_m > 0):
         raise GeometryError(f"grid step must be a positive number of metres; got {step_m!r}")
     obs = obs & np.isfinite(h)
-    cnt = obs.astype(np.int64) if count is None else np.where(obs, np.asarray(count), 0).astype(np.int64)
+    if count is None:
+        cnt = obs.astype(np.int64)
+    else:
+        cnt = np.where(obs, np.asarray(count), 0).astype(np.int64, copy=False)
     if cnt.shape != h.shape:
         raise GeometryError(f"count grid shape {cnt.shape} differs from the height grid's {h.shape}")
-    n_obs = int(obs.sum())
+    n_obs = int(np.count_nonzero(obs))
     if n_obs < 3:
         raise EmptyCloudError(f"the height grid has {n_obs} observed cells; a road plane needs at least 3")
     m, n = h.shape
     xc = x0 + (np.arange(m) + 0.5) * step_m
     yc = y0 + (np.arange(n) + 0.5) * step_m
-    ii, jj = np.nonzero(obs)
-    cells = np.column_stack([xc[ii], yc[jj], h[ii, jj]])
     if plane is None:
-        if np.ptp(ii) == 0 or np.ptp(jj) == 0:
+        if np.count_nonzero(obs.any(axis=1)) == 1 or np.count_nonzero(obs.any(axis=0)) == 1:
             raise DegenerateCloudError(
                 f"the {n_obs} observed cells lie in one grid row or column: they span no road plane"
             )
-        fit = ransac_plane(
-            cells,
+        if not (np.isfinite(xc).all() and np.isfinite(yc).all()):
+            raise GeometryError("ransac_plane got non-finite points")
+        # the observed cells, in row-major order, as points (x, y, h) weighted by their counts; RANSAC
+        # only looks at a few thousand of them, so only those are built
+        flat = np.flatnonzero(obs)
+        h_flat, c_flat = h.reshape(-1), cnt.reshape(-1)
+
+        def take(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            f = flat[idx]
+            i, j = np.divmod(f, n)
+            return np.column_stack([xc[i], yc[j], h_flat[f]]), c_flat[f].astype(np.float64)
+
+        road, sigma, _thr = ransac_core(
+            take,
+            n_obs,
             threshold=cfg.ransac_threshold_m,
             rng=cfg.seed,
             iterations=cfg.ransac_iterations,
-            weights=cnt[ii, jj].astype(np.float64),
             min_threshold=cfg.ransac_min_threshold_m,
         )
-        road, sigma = fit.plane, fit.sigma
     else:
         road = plane
         sigma = local_noise_sigma(h, obs)
@@ -193,16 +219,23 @@ def measure_grid(
         sigma = 0.0
     if abs(road.normal[2]) < 1e-6:
         raise GeometryError("the road plane is vertical in the grid frame: the grid is not a height map")
-    depth = np.full(h.shape, np.nan)
-    depth[ii, jj] = -road.signed_distance(cells)
-    filled = np.zeros(h.shape, dtype=bool)
-    if cfg.fill_gaps:
-        depth, filled = fill_gaps(depth, obs)
+    # depth = -signed distance of (x_i, y_j, h_ij) to the plane, NaN where unobserved
+    nx, ny, nz = (float(v) for v in road.normal)
+    with np.errstate(invalid="ignore", over="ignore"):
+        depth = np.multiply(h, -nz)
+        depth += (-(nx * xc + road.offset))[:, None]
+        depth += (-(ny * yc))[None, :]
+    np.copyto(depth, np.nan, where=~obs)
+    # seed weights: the counts, and 1 for a gap-filled cell
+    w_seed = cnt.astype(np.float64)
+    if cfg.fill_gaps and n_obs < h.size:  # a fully observed grid has no gap to fill
+        filled_idx = fill_nan_inplace(depth, obs, 2, 3)
+        w_seed.reshape(-1)[filled_idx] = 1.0
     thr = cfg.depth_threshold_m if cfg.depth_threshold_m is not None else max(cfg.min_depth_threshold_m, 3 * sigma)
     seed_depth = max(cfg.seed_depth_m, 2.0 * thr)
-    seeds = find_seeds(depth, seed_depth=seed_depth, weights=np.maximum(cnt, filled.astype(np.int64)))
+    seeds = seeds_weighted(depth, w_seed, seed_depth=seed_depth)
     regions = grow_regions(depth, seeds, threshold=thr, min_cells=cfg.min_region_cells)
-    sigma_point = sigma * float(np.sqrt(np.median(cnt[obs])))
+    sigma_point = sigma * float(np.sqrt(_median_observed(cnt, obs, n_obs)))
     n_depth = int(np.clip(np.ceil((3.0 * sigma_point / cfg.depth_noise_target_m) ** 2), 12, cfg.min_points_depth))
     potholes: list[PotholeMeasurement] = []
     for _seed, mask in regions:
@@ -228,24 +261,49 @@ def _measure_region(
     yc: np.ndarray,
     cfg: ProfileConfig,
 ) -> PotholeMeasurement:
-    area = region_area(mask, step)
-    vol = grid_volume(depth, mask, step)
-    dmax, (ci, cj) = max_depth_grid(depth, cnt, mask & obs, step, min_points=n_depth)
+    # work on the region's bounding box plus a margin of one cell (outside the region every per-region
+    # measure sees zeros, so the crop changes nothing but the cost)
+    m, n = mask.shape
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    i0, i1 = max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 2, m)
+    j0, j1 = max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 2, n)
+    mk, dp, ct, ob = mask[i0:i1, j0:j1], depth[i0:i1, j0:j1], cnt[i0:i1, j0:j1], obs[i0:i1, j0:j1]
+    area = region_area(mk, step)
+    vol = grid_volume(dp, mk, step)
+    seen = mk & ob
+    dmax, (ci, cj) = max_depth_grid(dp, ct, seen, step, min_points=n_depth)
+    if (seen & np.isfinite(dp)).any():
+        ci, cj = ci + i0, cj + j0
     if not np.isfinite(dmax):
-        dmax = float(np.nanmax(np.where(mask, depth, np.nan)))
-    rect = min_area_rect(mask, x0, y0, step)
-    outline = outline_polygon(mask, x0, y0, step)
-    ri, rj = np.nonzero(mask)
+        dmax = float(np.nanmax(np.where(mk, dp, np.nan)))
+    rect = min_area_rect(mk, x0, y0, step, origin_ij=(i0, j0))
+    outline = outline_polygon(mk, x0, y0, step, origin_ij=(i0, j0))
+    ri, rj = np.nonzero(mk)
+    ri, rj = ri + i0, rj + j0
     cxy = np.array([xc[ri].mean(), yc[rj].mean()])
-    dvals = np.clip(depth[ri, rj], 0.0, None)
-    bi, bj = np.nonzero(boundary_cells(mask))
-    vhull = hull_volume(np.column_stack([xc[ri], yc[rj]]), dvals, base_xy=np.column_stack([xc[bi], yc[bj]]))
+    bi, bj = np.nonzero(boundary_cells(mk))
+    # the base (the boundary's projections, at z = 0) only needs the corners of its plan hull
+    corner = cv2.convexHull(np.column_stack([bj, bi]).astype(np.int32), returnPoints=False).reshape(-1)
+    bi, bj = bi[corner] + i0, bj[corner] + j0
+    # only the cells that can be vertices of the hull (the rest lie inside it: same volume)
+    hull_cells = lower_hull_candidates(mk, dp)
+    if np.count_nonzero(hull_cells) < 3:
+        hull_cells = mk
+    hi, hj = np.nonzero(hull_cells)
+    hi, hj = hi + i0, hj + j0
+    vhull = hull_volume(
+        np.column_stack([xc[hi], yc[hj]]),
+        np.clip(depth[hi, hj], 0.0, None),
+        base_xy=np.column_stack([xc[bi], yc[bj]]),
+    )
 
     def on_plane(xy: np.ndarray) -> np.ndarray:
         return np.column_stack([xy, road.height_at(xy[:, 0], xy[:, 1])])
 
     deep_xy = np.array([[xc[ci], yc[cj]]])
     deepest = on_plane(deep_xy)[0] - dmax * road.normal
+    n_cells = int(np.count_nonzero(mk))
     return PotholeMeasurement(
         depth_max_m=float(dmax),
         depth_mean_m=vol / area if area > 0 else 0.0,
@@ -262,9 +320,9 @@ def _measure_region(
         severity_fhwa=fhwa_severity(max(dmax, 0.0), rect.width),
         severity_astm=astm_severity(max(dmax, 0.0), 0.5 * (rect.length + rect.width)),
         mask=mask,
-        n_cells=int(mask.sum()),
-        observed_fraction=float((mask & obs).sum()) / max(int(mask.sum()), 1),
-        n_points=int(cnt[mask].sum()),
+        n_cells=n_cells,
+        observed_fraction=float(np.count_nonzero(seen)) / max(n_cells, 1),
+        n_points=int(ct[mk].sum()),
     )
 
 

@@ -43,12 +43,36 @@ def find_seeds(depth: np.ndarray, *, seed_depth: float, weights: np.ndarray | No
     d = np.asarray(depth, dtype=np.float64)
     if d.ndim != 2:
         raise GeometryError(f"depth grid must be 2-D; got shape {d.shape}")
-    filled = _smoothed(d, weights, 3, -np.inf)  # smoothed depth, -inf where it has no support
+    valid = np.isfinite(d)
+    if weights is None:
+        w = valid.astype(np.float64)
+    else:
+        w = np.zeros(d.shape)
+        np.copyto(w, np.asarray(weights, dtype=np.float64), where=valid)
+    return seeds_weighted(d, w, seed_depth=seed_depth, valid=valid)
+
+
+def seeds_weighted(
+    depth: np.ndarray, w: np.ndarray, *, seed_depth: float, valid: np.ndarray | None = None
+) -> list[tuple[int, int]]:
+    """:func:`find_seeds` with C-contiguous float64 weights ``w`` already 0 wherever the depth is not finite
+    (``w`` is used as scratch space: its content is lost)."""
+    d = depth
+    ok = np.isfinite(d) if valid is None else valid
+    dw = np.zeros(d.shape)
+    np.multiply(d, w, out=dw, where=ok)
+    den = cv2.boxFilter(w, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    num = cv2.boxFilter(dw, -1, (3, 3), dst=w, normalize=False, borderType=cv2.BORDER_CONSTANT)  # w: scratch
+    ok = ok & (den > 0)
+    filled = np.divide(num, den, out=num, where=ok)  # the smoothed depth, -inf where it has no support
+    np.copyto(filled, -np.inf, where=~ok)
     # 3 x 3 maximum with a -inf border (OpenCV's default dilate border is the type's lowest value)
-    neigh_max = cv2.dilate(filled, np.ones((3, 3), np.uint8))
-    cand = (filled > seed_depth) & (filled >= neigh_max)
-    ii, jj = np.nonzero(cand)
-    order = np.argsort(-filled[ii, jj], kind="stable")
+    neigh_max = cv2.dilate(filled, np.ones((3, 3), np.uint8), dst=dw)
+    cand = filled > seed_depth
+    cand &= filled >= neigh_max
+    flat = np.flatnonzero(cand)
+    ii, jj = np.divmod(flat, d.shape[1])
+    order = np.argsort(-filled.reshape(-1)[flat], kind="stable")
     return [(int(ii[k]), int(jj[k])) for k in order]
 
 
@@ -71,7 +95,8 @@ def grow_regions(
     """One region per distinct grown component (in seed order), each as (seed, mask)."""
     d = np.asarray(depth, dtype=np.float64)
     above = d > threshold  # NaN compares False
-    labels, _ = ndimage.label(above, structure=FOUR)
+    labels = np.empty(d.shape, dtype=np.intp)  # np.bincount's own type: no converted copy
+    ndimage.label(above, structure=FOUR, output=labels)
     out: list[tuple[tuple[int, int], np.ndarray]] = []
     seen: set[int] = set()
     sizes = np.bincount(labels.ravel())

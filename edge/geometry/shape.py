@@ -64,29 +64,40 @@ def min_area_rect_points(xy: np.ndarray) -> Rect:
     return Rect(length, width, a % 180.0, (float(cx + origin[0]), float(cy + origin[1])), corners)
 
 
-def min_area_rect(mask: np.ndarray, x0: float, y0: float, step: float) -> Rect:
-    """Minimum-area rectangle of the union of a mask's cells (the corners of every region cell)."""
+def min_area_rect(
+    mask: np.ndarray, x0: float, y0: float, step: float, *, origin_ij: tuple[int, int] = (0, 0)
+) -> Rect:
+    """Minimum-area rectangle of the union of a mask's cells (the corners of every region cell).
+
+    ``origin_ij``: the grid cell of ``mask[0, 0]`` when ``mask`` is a crop of the grid (keep a margin
+    of one empty cell, or the grid's edge, around the region so its boundary is the same).
+    """
     if not np.any(mask):
         raise GeometryError("min_area_rect of an empty mask")
     # the corners of the boundary cells span the same rectangle as those of all cells
     er = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     bi, bj = np.nonzero(mask & (er == 0))
+    bi, bj = bi + origin_ij[0], bj + origin_ij[1]
     corners = np.concatenate(
         [np.column_stack([bi + di, bj + dj]) for di in (0, 1) for dj in (0, 1)], axis=0
     )
     return min_area_rect_points(cell_to_xy(corners, x0, y0, step))
 
 
-def outline_polygon(mask: np.ndarray, x0: float, y0: float, step: float) -> np.ndarray:
+def outline_polygon(
+    mask: np.ndarray, x0: float, y0: float, step: float, *, origin_ij: tuple[int, int] = (0, 0)
+) -> np.ndarray:
     """Outline (K, 2) of the largest connected part of a mask, through its boundary cells' centres.
 
     Aligned x, y; counter-clockwise when x is right and y is up. A single cell gives one point.
+    ``origin_ij``: as for :func:`min_area_rect`.
     """
     m = np.ascontiguousarray(mask.astype(np.uint8))
     if not m.any():
         return np.zeros((0, 2))
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     c = max(contours, key=lambda q: (cv2.contourArea(q), len(q))).reshape(-1, 2)
+    c = c.astype(np.int64) + np.array([origin_ij[1], origin_ij[0]], dtype=np.int64)
     ij = np.column_stack([c[:, 1], c[:, 0]]).astype(np.float64) + 0.5  # OpenCV (col, row) -> (i, j) centres
     poly = cell_to_xy(ij, x0, y0, step)
     if poly.shape[0] >= 3 and _signed_area(poly) < 0:
@@ -126,6 +137,35 @@ def hull_area(xy: np.ndarray) -> float:
         return float(ConvexHull(p).volume)  # 2-D "volume" is the area
     except QhullError:
         return 0.0
+
+
+_HULL_PAIRS = ((1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2), (3, 1), (1, 3), (3, -1), (1, -3),
+               (2, 0), (0, 2), (3, 2), (2, 3), (3, -2), (2, -3))
+
+
+def lower_hull_candidates(mask: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Cells of ``mask`` whose point (x, y, -d) can be a vertex of the :func:`hull_volume` hull, when the
+    base is the mask's boundary cells.
+
+    A cell whose clipped depth is at most the mean of two mask cells symmetric about it (a row, column,
+    diagonal or knight's-move pair, up to 3 cells away) lies, with the cell's projection on the road
+    plane (inside the boundary's hull), in the hull of other points: it is no vertex, and dropping it
+    leaves the hull - and its volume - as it is.
+    """
+    mk = np.asarray(mask, dtype=bool)
+    m, n = mk.shape
+    r = max(max(abs(a), abs(b)) for a, b in _HULL_PAIRS)
+    # clipped depth, -inf off the mask (and in the margin): a pair with a cell off the mask sums to -inf
+    pd = np.full((m + 2 * r, n + 2 * r), -np.inf)
+    inner = pd[r : r + m, r : r + n]
+    np.copyto(inner, np.clip(np.asarray(depth, dtype=np.float64), 0.0, None), where=mk)
+    twice = 2.0 * inner
+    keep = mk.copy()
+    pair_sum = np.empty((m, n))
+    for di, dj in _HULL_PAIRS:
+        np.add(pd[r - di : r - di + m, r - dj : r - dj + n], pd[r + di : r + di + m, r + dj : r + dj + n], out=pair_sum)
+        keep &= ~(twice <= pair_sum)  # (NaN-safe: a NaN depth never drops a cell)
+    return keep
 
 
 def hull_volume(xy: np.ndarray, depth: np.ndarray, base_xy: np.ndarray | None = None) -> float:
