@@ -28,6 +28,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tools.sim.cli", "render and play simulated drives"),
     "eval": ("tools.eval_cmd", "match found potholes against the simulator's truth"),
     "install-systemd": ("tools.install_systemd", "write the systemd units, sysusers and tmpfiles entries"),
+    "list": ("tools.queue_cmds", "list the potholes in the local queue (read-only)"),
+    "show": ("tools.queue_cmds", "show one queued pothole with its history, provenance and delivery state"),
+    "export": ("tools.queue_cmds", "export the queue as GeoJSON or CSV (read-only)"),
+    "model": ("tools.model_eval", "evaluate a detector model on a YOLO-labelled folder"),
 }
 
 

@@ -139,12 +139,17 @@ class CanConfig(Section):
 
 class DetectorConfig(Section):
     enabled: bool = False
-    model: str = ""
+    model: str = ""  # a path to an ONNX file, or "builtin:pothole-det" for the model shipped in edge/data/models
     camera: str = "front"
     input_size: int = 320
     confidence: float = 0.25
     iou: float = 0.45
     every_k: int = 1
+    layout: Literal["auto", "yolov8", "yolov5"] = "auto"  # output layout: [1, 4+nc, N] or [1, N, 5+nc]
+    threads: int = 0  # onnxruntime intra-op threads (0: onnxruntime's default)
+    tiles: int = 0  # extra crops across the road band (0: whole frame only)
+    tile_top: float = 0.45  # road band rows, fractions of the frame height
+    tile_bottom: float = 0.75
 
 
 class FusionConfig(Section):

@@ -91,6 +91,10 @@ def check_semantics(cfg: Config) -> list[Problem]:
             out.append(Problem("detector.model", "required when detector.enabled is true"))
         if cfg.detector.camera not in cfg.camera:
             out.append(Problem("detector.camera", f"no camera named {cfg.detector.camera!r}"))
+    if cfg.detector.every_k < 1:
+        out.append(Problem("detector.every_k", f"must be >= 1, got {cfg.detector.every_k}"))
+    if not 0.0 <= cfg.detector.tile_top < cfg.detector.tile_bottom <= 1.0:
+        out.append(Problem("detector.tile_top", "need 0 <= tile_top < tile_bottom <= 1"))
     if cfg.fusion.enabled:
         if cfg.fusion.lidar not in cfg.lidar:
             out.append(Problem("fusion.lidar", f"no lidar named {cfg.fusion.lidar!r}"))

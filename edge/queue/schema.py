@@ -32,7 +32,9 @@ def _index(db: sqlite_utils.Database, table: str, columns: list[str], name: str 
 
 
 def _v1(db: sqlite_utils.Database) -> None:
-    _create(db, "potholes", 
+    _create(
+        db,
+        "potholes",
         {
             "uuid": str,
             "revision": int,
@@ -65,7 +67,9 @@ def _v1(db: sqlite_utils.Database) -> None:
         not_null={"uuid", "revision", "lat_deg", "lon_deg", "status"},
     )
     _index(db, "potholes", ["lat_deg", "lon_deg"], "potholes_latlon")
-    _create(db, "measurements", 
+    _create(
+        db,
+        "measurements",
         {
             "id": int,
             "pothole_uuid": str,
@@ -88,7 +92,9 @@ def _v1(db: sqlite_utils.Database) -> None:
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
     _index(db, "measurements", ["pothole_uuid", "revision"])
-    _create(db, "observations", 
+    _create(
+        db,
+        "observations",
         {
             "id": int,
             "pothole_uuid": str,
@@ -114,13 +120,17 @@ def _v1(db: sqlite_utils.Database) -> None:
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
     _index(db, "observations", ["pothole_uuid"])
-    _create(db, "evidence", 
+    _create(
+        db,
+        "evidence",
         {"id": int, "pothole_uuid": str, "revision": int, "stamp_ns": int, "bytes": int, "jpeg": bytes},
         pk="id",
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
     _index(db, "evidence", ["pothole_uuid"])
-    _create(db, "provenance", 
+    _create(
+        db,
+        "provenance",
         {
             "pothole_uuid": str,
             "revision": int,
@@ -136,7 +146,9 @@ def _v1(db: sqlite_utils.Database) -> None:
         pk=("pothole_uuid", "revision"),
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
-    _create(db, "outbox", 
+    _create(
+        db,
+        "outbox",
         {
             "target": str,
             "pothole_uuid": str,
@@ -154,7 +166,9 @@ def _v1(db: sqlite_utils.Database) -> None:
         foreign_keys=[("pothole_uuid", "potholes", "uuid")],
     )
     _index(db, "outbox", ["target", "state", "lease_until_ns"], "outbox_claim")
-    _create(db, "drive_tracks", 
+    _create(
+        db,
+        "drive_tracks",
         {
             "id": int,
             "drive_id": str,
@@ -174,7 +188,9 @@ def _v1(db: sqlite_utils.Database) -> None:
 
 def _v2(db: sqlite_utils.Database) -> None:
     # delivery state of drive tracks per sync target (the same lease protocol as the outbox)
-    _create(db, "drive_track_outbox", 
+    _create(
+        db,
+        "drive_track_outbox",
         {
             "target": str,
             "track_id": int,

@@ -16,7 +16,9 @@ J1939_RATE_HZ = 10.0
 KMH = 3.6
 
 
-def frames(traj: Trajectory, protocol: str, dbc: str, source_address: int | None = None) -> list[tuple[float, int, bool, bytes]]:
+def frames(
+    traj: Trajectory, protocol: str, dbc: str, source_address: int | None = None
+) -> list[tuple[float, int, bool, bytes]]:
     """(t_s, can id, extended, data) of the whole drive, in time order."""
     db = load_dbc(dbc)
     out: list[tuple[float, int, bool, bytes]] = []
@@ -39,14 +41,26 @@ def frames(traj: Trajectory, protocol: str, dbc: str, source_address: int | None
             v = float(pose.speed[k])
             w = float(pose.yaw_rate[k])
             if name == "SPEED":
-                data = bytearray(speed.encode({"ENCODER": k % 256, "SPEED": round(v * KMH, 2), "CHECKSUM": 0}))
-                data[-1] = toyota_checksum(speed.frame_id, data)
-                out.append((float(t), speed.frame_id, False, bytes(data)))
+                raw = bytearray(speed.encode({"ENCODER": k % 256, "SPEED": round(v * KMH, 2), "CHECKSUM": 0}))
+                raw[-1] = toyota_checksum(speed.frame_id, raw)
+                out.append((float(t), speed.frame_id, False, bytes(raw)))
             elif name == "WHEEL_SPEEDS":
                 left = max(v - w * TRACK_M / 2, 0.0) * KMH
                 right = max(v + w * TRACK_M / 2, 0.0) * KMH
-                vals = {"WHEEL_SPEED_FL": left, "WHEEL_SPEED_RL": left, "WHEEL_SPEED_FR": right, "WHEEL_SPEED_RR": right}
-                out.append((float(t), wheels.frame_id, False, bytes(wheels.encode({k2: round(x, 2) for k2, x in vals.items()}))))
+                vals = {
+                    "WHEEL_SPEED_FL": left,
+                    "WHEEL_SPEED_RL": left,
+                    "WHEEL_SPEED_FR": right,
+                    "WHEEL_SPEED_RR": right,
+                }
+                out.append(
+                    (
+                        float(t),
+                        wheels.frame_id,
+                        False,
+                        bytes(wheels.encode({k2: round(x, 2) for k2, x in vals.items()})),
+                    )
+                )
             else:
                 yaw = float(np.clip(math.degrees(w), -125.0, 124.6))
                 out.append((float(t), kin.frame_id, False, bytes(kin.encode({"YAW_RATE": yaw}, strict=False))))

@@ -45,7 +45,7 @@ class Distractor:
     def mask(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """True on the distractor's footprint."""
         u, v = self._local(x, y)
-        L, W = self.spec.length_m / 2, self.spec.width_m / 2  # noqa: N806
+        L, W = self.spec.length_m / 2, self.spec.width_m / 2
         k = self.spec.kind
         if k == "manhole":
             return np.hypot(u, v) < L
@@ -63,7 +63,7 @@ class Distractor:
             return np.zeros(np.shape(x))
         u, v = self._local(x, y)
         m = self.mask(x, y)
-        L, W = self.spec.length_m / 2, self.spec.width_m / 2  # noqa: N806
+        L, W = self.spec.length_m / 2, self.spec.width_m / 2
         if k == "speed_hump":
             return np.where(m, h * np.cos(np.pi * u / (2 * L)) ** 2, 0.0)
         if k == "rut":

@@ -86,7 +86,7 @@ def render(traj: Trajectory, anchor: Anchor, antenna_xyz: tuple[float, float, fl
     pose = traj.pose(times)
     out: list[str] = []
     for i, t in enumerate(times):
-        utc = start + dt.timedelta(microseconds=int(round(t * 1e6)))
+        utc = start + dt.timedelta(microseconds=round(t * 1e6))
         hms = _hms(utc)
         dmy = utc.strftime("%d%m%y")
         kn = float(pose.speed[i]) * KNOTS

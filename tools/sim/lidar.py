@@ -106,7 +106,7 @@ class LidarSim:
         f = Firings(azimuth_deg=az, time_us=time_us, range_m=rng_m, intensity=np.where(valid, inten, 0.0))
         return f, hit
 
-    def _features_near(self, x: float, y: float) -> list:  # type: ignore[type-arg]
+    def _features_near(self, x: float, y: float) -> list:
         reach = self.cfg.max_range_m + 5.0
         feats = self.surface.potholes + [d for d in self.surface.distractors if d.spec.height_m != 0.0]
         return [f for f in feats if math.hypot(f.cx - x, f.cy - y) < reach]
@@ -132,13 +132,13 @@ class LidarSim:
                     utc = dt.datetime.fromtimestamp(utc_start_s + next_pos, dt.UTC)
                     lat = float(np.interp(next_pos, tt, la))
                     lon = float(np.interp(next_pos, tt, lo))
-                    dev = int(round(self.start_us + next_pos * 1e6)) % HOUR_US
+                    dev = round(self.start_us + next_pos * 1e6) % HOUR_US
                     yield Packet(next_pos, "position", encode_position_packet(dev, utc, lat, lon, "locked"))
                     next_pos += 1.0
                 yield Packet(t_send, "data", p)
 
 
-def _cast(surface: Surface, o: np.ndarray, d: np.ndarray, feats: list) -> np.ndarray:  # type: ignore[type-arg]
+def _cast(surface: Surface, o: np.ndarray, d: np.ndarray, feats: list) -> np.ndarray:
     from tools.sim.raycast import cast
 
     return cast(surface, np.ascontiguousarray(o), np.ascontiguousarray(d), feats)

@@ -213,8 +213,8 @@ def summarise(results: list[MatchResult]) -> dict[str, Any]:
     matched = len(pairs)
     by_kind: dict[str, int] = {}
     for r in results:
-        for k, v in r.false_positives_by_kind.items():
-            by_kind[k] = by_kind.get(k, 0) + v
+        for kind, count in r.false_positives_by_kind.items():
+            by_kind[kind] = by_kind.get(kind, 0) + count
     per_class: dict[str, Any] = {}
     for _, _, name in SIZE_CLASSES:
         n = sum(r.truth_by_class.get(name, 0) for r in results)

@@ -43,7 +43,13 @@ class _Frame:
         return self.road.base_height_st(s, t)
 
 
-def cast(surface: Surface, o: np.ndarray, d: np.ndarray, features: list | None = None) -> np.ndarray:  # type: ignore[type-arg]
+def cast(
+    surface: Surface,
+    o: np.ndarray,
+    d: np.ndarray,
+    features: list | None = None,
+    roughness: bool = True,
+) -> np.ndarray:
     """(N,) range along unit rays d from origins o (world ENU, metres), NaN for no hit."""
     n = o.shape[0]
     r = np.full(n, np.nan)
@@ -79,9 +85,11 @@ def cast(surface: Surface, o: np.ndarray, d: np.ndarray, features: list | None =
     dz = -dd[:, 2]
     r_lo = np.maximum(rb - lo_h / dz * 1.2, 0.0)
     r_hi = rb + hi_h / dz * 1.2
-    feats = features if features is not None else surface.potholes + [
-        x for x in surface.distractors if x.spec.height_m != 0.0
-    ]
+    feats = (
+        features
+        if features is not None
+        else surface.potholes + [x for x in surface.distractors if x.spec.height_m != 0.0]
+    )
     march = np.zeros(idx.size, dtype=bool)
     if feats:
         plo = oo[:, :2] + r_lo[:, None] * dd[:, :2]
@@ -99,7 +107,7 @@ def cast(surface: Surface, o: np.ndarray, d: np.ndarray, features: list | None =
     if mi.size:
         rr[mi] = _march(surface, fr, oo, dd, mi, r_lo[mi], r_hi[mi])
     # roughness: fixed-point steps along the ray
-    for _ in range(2):
+    for _ in range(2 if roughness else 0):
         p = oo + rr[:, None] * dd
         rough = surface.road.roughness(p[:, 0], p[:, 1])
         feat_h = np.zeros(idx.size)

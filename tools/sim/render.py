@@ -74,7 +74,7 @@ def render(sc: Scenario, cfg: Config, out: Path, sensors: tuple[str, ...] = SENS
     t0 = time.perf_counter()
     lidar_cfg = next(iter(cfg.lidar.values()), None)
     if "lidar" in sensors and lidar_cfg is not None:
-        us_past_hour = int(round((start_s % 3600.0) * 1e6))
+        us_past_hour = round((start_s % 3600.0) * 1e6)
         sim = LidarSim(surface, traj, lidar_cfg, sc.seed, start_us_past_hour=us_past_hour)
         w = PcapWriter(out / "lidar.pcap")
         n = 0

@@ -3,7 +3,8 @@
 A scenario file (see tools/sim/scenarios/default.toml and docs/sim.md)::
 
     [scenario]  name, origin_lat_deg, origin_lon_deg, heading_deg (compass), start_utc, seed
-    [road]      length_m, lanes, lane_width_m, cross_slope, grade, roughness_m, curves = [{start_m, length_m, curvature_per_m}]
+    [road]      length_m, lanes, lane_width_m, cross_slope, grade, roughness_m,
+                curves = [{start_m, length_m, curvature_per_m}]
     [vehicle]   speed_mph or segments = [{until_m, mph} | {stop_s}], lane, wander_m, duration_s (speed 0 only)
     [[potholes]]    s_m, t_m, length_m, width_m, depth_m, yaw_deg, irregularity, water_fill, id
     [[distractors]] kind, s_m, t_m, length_m, width_m, height_m, yaw_deg
@@ -148,9 +149,7 @@ def from_dict(raw: dict[str, Any], where: str = "scenario") -> Scenario:
     sc = _build(Scenario, top, f"{where}: [scenario]")
     road = _build(RoadSpec, raw.get("road", {}), f"{where}: [road]")
     veh = _build(VehicleSpec, raw.get("vehicle", {}), f"{where}: [vehicle]")
-    pots = tuple(
-        _build(PotholeSpec, p, f"{where}: potholes[{i}]") for i, p in enumerate(raw.get("potholes", []))
-    )
+    pots = tuple(_build(PotholeSpec, p, f"{where}: potholes[{i}]") for i, p in enumerate(raw.get("potholes", [])))
     dis = tuple(
         _build(DistractorSpec, d, f"{where}: distractors[{i}]") for i, d in enumerate(raw.get("distractors", []))
     )
@@ -205,13 +204,14 @@ def random_scenario(n_potholes: int, seed: int, speed_mph: float, length_m: floa
     """N potholes (wheel paths, lane edges, some clustered, some water-filled) plus distractors."""
     rng = np.random.default_rng([seed, 0x5EED])
     lane_w = 3.6
-    length = float(length_m) if length_m else max(150.0, 40.0 + 20.0 * n_potholes)
+    length = max(40.0, float(length_m)) if length_m else max(150.0, 40.0 + 20.0 * n_potholes)
     lane_c = -lane_w / 2
     wheel_paths = (lane_c - 0.8, lane_c + 0.8)
     edges = (-lane_w, 0.0)  # the lane's right edge and the centre line
     pots: list[PotholeSpec] = []
-    s = 30.0
-    usable = length - 25.0
+    first = min(30.0, 0.3 * length)
+    s = first
+    usable = length - min(25.0, 0.2 * length)
     spacing = (usable - s) / max(n_potholes, 1)
     while len(pots) < n_potholes:
         cluster = 1 if rng.random() > 0.25 else int(rng.integers(2, 4))
@@ -234,13 +234,13 @@ def random_scenario(n_potholes: int, seed: int, speed_mph: float, length_m: floa
                 )
             )
             s += length_p + float(rng.uniform(0.5, 2.0))  # clusters: 0.5-2 m apart, edge to edge
-        s = max(s, 30.0 + spacing * len(pots)) + 1.0
+        s = max(s, first + spacing * len(pots)) + 1.0
     kinds = ("manhole", "patch", "drain", "joint", "crack", "rut", "shadow", "speed_hump")
     dis: list[DistractorSpec] = []
     n_dis = max(3, n_potholes // 3)
     for i in range(n_dis):
         kind = kinds[i % len(kinds)]
-        ds = float(rng.uniform(20.0, length - 20.0))
+        ds = float(rng.uniform(0.15 * length, 0.85 * length))
         dis.append(_distractor(kind, ds, lane_c, lane_w, rng, f"d{i + 1:03d}"))
     sc = Scenario(
         name=f"random-{n_potholes}-seed{seed}-{speed_mph:g}mph",
@@ -254,7 +254,9 @@ def random_scenario(n_potholes: int, seed: int, speed_mph: float, length_m: floa
     return sc
 
 
-def _distractor(kind: str, s: float, lane_c: float, lane_w: float, rng: np.random.Generator, id_: str) -> DistractorSpec:
+def _distractor(
+    kind: str, s: float, lane_c: float, lane_w: float, rng: np.random.Generator, id_: str
+) -> DistractorSpec:
     wheel = lane_c + float(rng.choice([-0.8, 0.8]))
     if kind == "manhole":
         return DistractorSpec(kind, s, wheel, 0.6, 0.6, -0.008, 0.0, id_)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import math
+
 import numpy as np
 
 from tools.sim.distractors import ALBEDO, INTENSITY, Distractor
@@ -23,6 +26,13 @@ class Surface:
         self.max_raise_m = max([0.0] + [d.spec.height_m for d in self.distractors]) + 0.01
         self.max_depth_m = max([0.0] + [p.spec.depth_m for p in self.potholes]
                                + [-d.spec.height_m for d in self.distractors]) + 0.01  # fmt: skip
+
+    def around(self, x: float, y: float, radius_m: float) -> Surface:
+        """The same surface with only the features within radius_m of (x, y) (cheaper to evaluate there)."""
+        sub = copy.copy(self)
+        sub.potholes = [p for p in self.potholes if math.hypot(p.cx - x, p.cy - y) < radius_m + p.bound_m]
+        sub.distractors = [d for d in self.distractors if math.hypot(d.cx - x, d.cy - y) < radius_m + d.bound_m]
+        return sub
 
     def _near(self, feats: list[Pothole] | list[Distractor], x: np.ndarray, y: np.ndarray,
               pad: float = 0.0) -> list[tuple[Pothole | Distractor, np.ndarray]]:  # fmt: skip
@@ -67,17 +77,18 @@ class Surface:
         x = np.ravel(x)
         y = np.ravel(y)
         m = np.zeros(x.size, dtype=bool)
-        for f, idx in self._near(self.potholes, x, y, pad) + self._near(
+        for _f, idx in self._near(self.potholes, x, y, pad) + self._near(
             [d for d in self.distractors if d.spec.height_m != 0.0], x, y, pad
         ):
             m[idx] = True
         return m
 
-    def appearance(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(albedo factor, LiDAR intensity, water mask) of surface points (flattened)."""
+    def appearance(self, x: np.ndarray, y: np.ndarray, st: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """(albedo factor, LiDAR intensity, water mask) of surface points (flattened); st: their (s, t) if known."""
         x = np.ravel(np.asarray(x, dtype=np.float64))
         y = np.ravel(np.asarray(y, dtype=np.float64))
-        s, t = self.road.st(x, y)
+        s, t = self.road.st(x, y) if st is None else (np.ravel(st[0]), np.ravel(st[1]))
         paint = self.road.paint(s, t)
         alb = 1.0 + paint * 2.2
         inten = ASPHALT_INTENSITY + paint * (PAINT_INTENSITY - ASPHALT_INTENSITY)

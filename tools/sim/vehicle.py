@@ -50,7 +50,7 @@ class Poses:
 def rpy_matrix(roll: np.ndarray | float, pitch: np.ndarray | float, yaw: np.ndarray | float) -> np.ndarray:
     r, p, y = (np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    m = np.empty(np.broadcast(r, p, y).shape + (3, 3))
+    m = np.empty((*np.broadcast(r, p, y).shape, 3, 3))
     m[..., 0, 0] = cy * cp
     m[..., 0, 1] = cy * sp * sr - sy * cr
     m[..., 0, 2] = cy * sp * cr + sy * sr
@@ -67,10 +67,10 @@ def speed_plan(spec: VehicleSpec, length_m: float) -> tuple[np.ndarray, np.ndarr
     """(t, s) samples of the drive: distance along the route against time."""
     segs = spec.segments
     if not segs:
-        v = (spec.speed_mph or 0.0) * MPH
-        if v <= 0:
+        v_const = (spec.speed_mph or 0.0) * MPH
+        if v_const <= 0:
             return np.array([0.0, spec.duration_s]), np.array([0.0, 0.0])
-        return np.array([0.0, length_m / v]), np.array([0.0, length_m])
+        return np.array([0.0, length_m / v_const]), np.array([0.0, length_m])
     s = np.arange(0.0, length_m + DS_M, DS_M)
     target = np.zeros_like(s)
     stops: list[tuple[float, float]] = []
@@ -84,12 +84,12 @@ def speed_plan(spec: VehicleSpec, length_m: float) -> tuple[np.ndarray, np.ndarr
         lo = hi
     v = target.copy()
     for s_stop, _ in stops:
-        v[int(round(s_stop / DS_M)) if s_stop < length_m else -1] = 0.0
+        v[round(s_stop / DS_M) if s_stop < length_m else -1] = 0.0
     a2 = 2 * spec.max_accel_mps2 * DS_M
     for i in range(v.size - 2, -1, -1):
         v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + a2))
     for i in range(1, v.size):
-        if v[i - 1] > 0 or i - 1 in {int(round(st / DS_M)) for st, _ in stops}:
+        if v[i - 1] > 0 or i - 1 in {round(st / DS_M) for st, _ in stops}:
             v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + a2))
     if v.max() <= 0:
         return np.array([0.0, spec.duration_s]), np.array([0.0, 0.0])
@@ -97,9 +97,9 @@ def speed_plan(spec: VehicleSpec, length_m: float) -> tuple[np.ndarray, np.ndarr
     t = np.concatenate([[0.0], np.cumsum(DS_M / vm)])
     ts, ss = list(t), list(s)
     for s_stop, dwell in sorted(stops, reverse=True):
-        k = int(round(s_stop / DS_M))
+        k = round(s_stop / DS_M)
         ts = ts[: k + 1] + [ts[k] + dwell] + [x + dwell for x in ts[k + 1 :]]
-        ss = ss[: k + 1] + [ss[k]] + ss[k + 1 :]
+        ss = [*ss[: k + 1], ss[k], *ss[k + 1 :]]
     return np.asarray(ts), np.asarray(ss)
 
 

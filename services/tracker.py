@@ -1,0 +1,135 @@
+"""`pothole service tracker`: observations, fixes and speed in; alerts, potholes and queue records out.
+
+A thin loop around services/tracking/engine.py: it subscribes, drains fixes/speed/time before each
+observation wait (so an observation is placed with the newest pose), ticks the engine, and at stop makes
+every open track final. The queue path is [queue].path unless --queue overrides it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import time
+from pathlib import Path
+
+import msgspec
+
+from edge import keys
+from edge.config import Config, to_toml
+from edge.messages import Alert, GnssFix, Observation, Pothole, TimeStatus, VehicleSpeed
+from edge.queue import Queue, QueueError
+from edge.queue.store import SOFTWARE_VERSION
+from edge.runtime import Process, run_process
+from services.tracking.engine import ProvenanceBase, TrackerEngine
+
+log = logging.getLogger("services.tracker")
+
+PROCESS = "service-tracker"
+OBS_WAIT_S = 0.02
+TICK_S = 0.1
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def provenance_base(cfg: Config) -> ProvenanceBase:
+    calib = msgspec.json.encode(
+        {
+            "lidar": {k: v.extrinsic for k, v in cfg.lidar.items()},
+            "camera": {k: (v.extrinsic, v.intrinsics) for k, v in cfg.camera.items()},
+            "gnss": {k: v.antenna for k, v in cfg.gnss.items()},
+        }
+    )
+    models = b""
+    for path in (cfg.detector.model if cfg.detector.enabled else "", cfg.mono.depth_model):
+        if path and Path(path).is_file():
+            models += Path(path).read_bytes()
+    return ProvenanceBase(SOFTWARE_VERSION, _sha(to_toml(cfg).encode()), _sha(calib), _sha(models) if models else "")
+
+
+def _worker(proc: Process, cfg: Config, queue_path: str) -> None:
+    bus = proc.require_bus()
+    try:
+        queue = Queue(
+            queue_path,
+            targets=[t.url for t in cfg.sync.targets],
+            max_db_bytes=cfg.queue.max_db_bytes,
+            evidence_max_bytes=cfg.queue.evidence_max_bytes,
+        )
+    except QueueError as exc:
+        proc.health.error("queue_open", str(exc))
+        proc.health.set_state("error", str(exc))
+        log.error("cannot open the queue: %s", exc)
+        raise
+    log.info("queue open path=%s pragmas=%s", queue_path, queue.pragmas())
+    v = cfg.vehicle.id
+    alert_pub = bus.publisher(keys.tracker_alert(v), Alert)
+    pothole_pub = bus.publisher(keys.tracker_pothole(v), Pothole)
+    gnss_name = next(iter(cfg.gnss), None)
+    antenna = cfg.gnss[gnss_name].antenna.xyz_m if gnss_name else (0.0, 0.0, 0.0)
+    engine = TrackerEngine(
+        cfg.tracker,
+        queue,
+        (antenna[0], antenna[1]),
+        provenance_base(cfg),
+        source=PROCESS,
+        publish_alert=alert_pub.put,
+        publish_pothole=pothole_pub.put,
+        health=proc.health,
+    )
+    obs_subs = [bus.subscribe(keys.observation(v, p), Observation) for p in ("fusion", "mono")]
+    fix_subs = [bus.subscribe(keys.gnss_fix(v, g), GnssFix) for g in cfg.gnss]
+    time_subs = [bus.subscribe(keys.gnss_time(v, g), TimeStatus) for g in cfg.gnss]
+    speed_subs = [bus.subscribe(keys.vehicle_speed(v, c), VehicleSpeed) for c in cfg.can]
+    proc.health.set_device("n/a")
+    log.info("tracking drive=%s gnss=%s can=%s", engine.drive_id, list(cfg.gnss), list(cfg.can))
+    last_tick = 0.0
+    try:
+        while proc.running:
+            proc.progress()
+            for s in fix_subs:
+                for r in s.drain():
+                    proc.health.input("fix")
+                    engine.on_fix(r.msg)
+            for ss in speed_subs:
+                for rs in ss.drain():
+                    proc.health.input("speed")
+                    engine.on_speed(rs.msg)
+            for ts in time_subs:
+                for rt in ts.drain():
+                    engine.on_time(rt.msg)
+            got = False
+            for i, os_ in enumerate(obs_subs):
+                ro = os_.recv(timeout=OBS_WAIT_S if i == 0 and not got else 0)
+                while ro is not None:
+                    got = True
+                    proc.health.input("observation")
+                    engine.on_observation(ro.msg)
+                    ro = os_.recv(timeout=0)
+            now = time.monotonic()
+            if now - last_tick >= TICK_S:
+                engine.tick()
+                last_tick = now
+    finally:
+        engine.flush()
+        c = engine.counters
+        log.info(
+            "stopped stored=%d updated=%d not_seen=%d alerts=%d dead_reckoning=%d rejected=%d waiting=%d",
+            c.stored,
+            c.updated,
+            c.not_seen,
+            c.alerts,
+            c.placed_dead_reckoning,
+            c.rejected,
+            c.pending_writes,
+        )
+        queue.close()
+
+
+def run(cfg: Config, args: argparse.Namespace) -> int:
+    queue_path = getattr(args, "queue", None) or cfg.queue.path
+    return run_process(
+        PROCESS, cfg, lambda proc: _worker(proc, cfg, queue_path), log_level=getattr(args, "log_level", "INFO")
+    )

@@ -1,0 +1,1 @@
+"""The tracker's pure logic: pose, association, fusion, alerts (no bus, no database)."""

@@ -1,0 +1,80 @@
+"""Benchmarks of the virtual vehicle: simulated seconds rendered per wall second, per sensor.
+
+Each measures the wall time of rendering one sensor period (a LiDAR rotation, a camera frame, the whole
+drive's NMEA or CAN) against the baseline of that period itself (real time): a ratio below 1 renders faster
+than real time; figures["sim_s_per_wall_s"] is the inverse.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+
+from edge.bench.registry import BenchReport, constant, measure, register
+from edge.config import load_config
+from edge.config.schema import Config
+from tools.sim import can as sim_can
+from tools.sim import gnss
+from tools.sim.camera import CameraSim
+from tools.sim.geo import Anchor
+from tools.sim.lidar import LidarSim
+from tools.sim.scenario import Scenario, load
+from tools.sim.surface import Surface
+from tools.sim.vehicle import Trajectory
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@cache
+def _world() -> tuple[Scenario, Config, Surface, Trajectory]:
+    sc = load(ROOT / "tools" / "sim" / "scenarios" / "default.toml")
+    cfg = load_config(str(ROOT / "edge" / "data" / "sim-vehicle.toml"))
+    surf = Surface(sc)
+    return sc, cfg, surf, Trajectory(surf, sc.vehicle, sc.seed)
+
+
+def _report(name: str, what: str, period_s: float, fn: object, repeat: int) -> BenchReport:
+    st = measure(fn, repeat=repeat, warmup=1)  # type: ignore[arg-type]
+    return BenchReport(name=name, what=what, measured=st, baseline_name=f"real time ({period_s:g} s simulated)",
+                       baseline=constant(period_s), figures={"sim_s_per_wall_s": period_s / st.median})  # fmt: skip
+
+
+@register("sim.lidar_sweep")
+def bench_lidar() -> BenchReport:
+    sc, cfg, surf, traj = _world()
+    sim = LidarSim(surf, traj, cfg.lidar["roof"], sc.seed)
+    first = 1800 * 60  # 6 s in: potholes in view
+    n = 1800  # one 10 Hz rotation of a VLP-32C
+    return _report("sim.lidar_sweep", "ray-cast one VLP-32C rotation (57.6k rays) with noise, default scenario",
+                   n * sim.model.sequence_us * 1e-6, lambda: sim.firings(first, n), 5)  # fmt: skip
+
+
+@register("sim.camera_frame")
+def bench_camera() -> BenchReport:
+    sc, cfg, surf, traj = _world()
+    cam = CameraSim(surf, traj, cfg.camera["front"], sc.seed)
+    k = [130]
+
+    def one() -> None:
+        cam.render(k[0])
+        k[0] += 1
+
+    return _report("sim.camera_frame", "render one 1280x720 frame, default scenario", 1 / cfg.camera["front"].fps,
+                   one, 5)  # fmt: skip
+
+
+@register("sim.gnss_drive")
+def bench_gnss() -> BenchReport:
+    sc, cfg, _surf, traj = _world()
+    a = Anchor(sc.origin_lat_deg, sc.origin_lon_deg)
+    return _report("sim.gnss_drive", "NMEA RMC/GGA/VTG/GST of the whole default drive", traj.duration_s,
+                   lambda: gnss.render(traj, a, cfg.gnss["main"].antenna.xyz_m, sc.start, sc.seed), 3)  # fmt: skip
+
+
+@register("sim.can_drive")
+def bench_can() -> BenchReport:
+    _sc, cfg, _surf, traj = _world()
+    c = cfg.can["vehicle"]
+    return _report("sim.can_drive", "Toyota SPEED/WHEEL_SPEEDS/KINEMATICS candump of the whole default drive",
+                   traj.duration_s, lambda: sim_can.candump(sim_can.frames(traj, c.protocol, c.dbc), 0.0),
+                   3)  # fmt: skip
