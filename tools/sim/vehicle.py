@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import bilinear, lfilter, lfilter_zi
 
+from edge.frames import rpy_matrix  # re-exported: the one definition of extrinsics
 from tools.sim.scenario import MPH, VehicleSpec
 from tools.sim.surface import Surface
 
@@ -45,22 +46,6 @@ class Poses:
     def rotation(self) -> np.ndarray:
         """(N, 3, 3) body-to-world rotations R = Rz(yaw) Ry(pitch) Rx(roll)."""
         return rpy_matrix(self.roll, self.pitch, self.yaw)
-
-
-def rpy_matrix(roll: np.ndarray | float, pitch: np.ndarray | float, yaw: np.ndarray | float) -> np.ndarray:
-    r, p, y = (np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    m = np.empty((*np.broadcast(r, p, y).shape, 3, 3))
-    m[..., 0, 0] = cy * cp
-    m[..., 0, 1] = cy * sp * sr - sy * cr
-    m[..., 0, 2] = cy * sp * cr + sy * sr
-    m[..., 1, 0] = sy * cp
-    m[..., 1, 1] = sy * sp * sr + cy * cr
-    m[..., 1, 2] = sy * sp * cr - cy * sr
-    m[..., 2, 0] = -sp
-    m[..., 2, 1] = cp * sr
-    m[..., 2, 2] = cp * cr
-    return m
 
 
 def speed_plan(spec: VehicleSpec, length_m: float) -> tuple[np.ndarray, np.ndarray]:
