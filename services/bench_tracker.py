@@ -80,7 +80,8 @@ def alert_latency() -> BenchReport:
     measured: list[float] = []
     baseline: list[float] = []
     try:
-        with Bus(cfg, None) as bus, Bus(cfg, None) as echo_bus:
+        # the echo session listens on service-fusion's endpoint (no fusion runs here) so the tool session reaches it
+        with Bus(cfg, None) as bus, Bus(cfg, "service-fusion") as echo_bus:
             deadline = time.monotonic() + 30
             while not bus.alive(keys.liveliness(v, "service-tracker"), 0.3) and time.monotonic() < deadline:
                 time.sleep(0.1)

@@ -119,3 +119,17 @@ def test_shipped_model_reproduces_the_model_card_on_the_test_split() -> None:
         assert rep[k] == pytest.approx(card[k], abs=0.002), k
     for a, b in zip(rep["map50_ci"], card["map50_ci"], strict=True):
         assert a == pytest.approx(b, abs=0.005)
+
+
+def test_shipped_model_is_small_and_has_the_yolov8_layout() -> None:
+    from edge.detect import OnnxDetector
+    from edge.detect.model_path import shipped_model_path
+    from edge.detect.onnx_detector import resolve_layout
+
+    path = shipped_model_path()
+    assert path.is_file() and path.stat().st_size <= 10 * 1024 * 1024
+    det = OnnxDetector(path)
+    assert det.input_size == 320
+    raw = det.raw(np.zeros((1, 3, 320, 320), np.float32))
+    assert raw.shape == (1, 5, 2100) and resolve_layout(raw.shape, "auto") == "yolov8"
+    assert "MODEL_CARD.md" in {p.name for p in MODELS.iterdir()}

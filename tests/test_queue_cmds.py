@@ -19,9 +19,23 @@ def _queue(tmp_path: Path) -> tuple[Path, list[str]]:
     path = tmp_path / "q.sqlite"
     with Queue(path) as q:
         uuids = [
-            q.write(PotholeRecord(lat_deg=52.0 + i * 1e-4, lon_deg=13.0, position_sigma_m=0.5, first_seen_ns=i,
-                                  last_seen_ns=i, observations=3, pipelines=["fusion"], drive_id="d",
-                                  depth_max_m=0.03 + 0.01 * i, severity_fhwa="moderate"), [], PROV, b"jpeg").uuid
+            q.write(
+                PotholeRecord(
+                    lat_deg=52.0 + i * 1e-4,
+                    lon_deg=13.0,
+                    position_sigma_m=0.5,
+                    first_seen_ns=i,
+                    last_seen_ns=i,
+                    observations=3,
+                    pipelines=["fusion"],
+                    drive_id="d",
+                    depth_max_m=0.03 + 0.01 * i,
+                    severity_fhwa="moderate",
+                ),
+                [],
+                PROV,
+                b"jpeg",
+            ).uuid
             for i in range(3)
         ]
     return path, uuids

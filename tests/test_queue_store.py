@@ -16,8 +16,17 @@ PROV = Provenance("1.0", "cfghash", "calhash", "", ["fusion"], "gnss", True, "gn
 
 def rec(lat: float, lon: float = 13.0, uuid: str | None = None, depth: float = 0.03) -> PotholeRecord:
     return PotholeRecord(
-        lat_deg=lat, lon_deg=lon, position_sigma_m=0.4, first_seen_ns=10, last_seen_ns=20, observations=4,
-        pipelines=["fusion"], drive_id="drive-1", uuid=uuid, depth_max_m=depth, severity_fhwa="moderate",
+        lat_deg=lat,
+        lon_deg=lon,
+        position_sigma_m=0.4,
+        first_seen_ns=10,
+        last_seen_ns=20,
+        observations=4,
+        pipelines=["fusion"],
+        drive_id="drive-1",
+        uuid=uuid,
+        depth_max_m=depth,
+        severity_fhwa="moderate",
     )
 
 
@@ -31,12 +40,20 @@ def test_open_asserts_durable_pragmas_and_schema(tmp_path: Path) -> None:
         assert p["journal_mode"] == "wal" and p["synchronous"] == 2 and p["user_version"] == SCHEMA_VERSION
         assert p["spatial_index"] in ("rtree", "latlon")
         tables = {r[0] for r in q.conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        assert {"potholes", "observations", "measurements", "evidence", "provenance", "outbox", "drive_tracks"} <= tables
+        assert {
+            "potholes",
+            "observations",
+            "measurements",
+            "evidence",
+            "provenance",
+            "outbox",
+            "drive_tracks",
+        } <= tables
     # reopening migrates nothing and keeps the version; a newer schema is refused with the path named
     conn = sqlite3.connect(tmp_path / "q.sqlite")
     conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION + 1}")
     conn.close()
-    with pytest.raises(QueueError, match="q.sqlite.*newer"):
+    with pytest.raises(QueueError, match=r"q\.sqlite.*newer"):
         Queue(tmp_path / "q.sqlite")
 
 
@@ -65,8 +82,10 @@ def test_failed_write_leaves_nothing(tmp_path: Path) -> None:
     with Queue(tmp_path / "q.sqlite") as q:
         bad = ObservationRow(1, "fusion", "profile", "final", 1, 52.0, 13.0, 0.4, "gnss")
         bad.lat_deg = None  # type: ignore[assignment]
-        q.conn.execute("CREATE TRIGGER no_null BEFORE INSERT ON observations WHEN new.lat_deg IS NULL "
-                       "BEGIN SELECT RAISE(ABORT, 'lat missing'); END")
+        q.conn.execute(
+            "CREATE TRIGGER no_null BEFORE INSERT ON observations WHEN new.lat_deg IS NULL "
+            "BEGIN SELECT RAISE(ABORT, 'lat missing'); END"
+        )
         with pytest.raises(QueueError, match="lat missing"):
             q.write(rec(52.0), [bad], PROV)
         assert q.count() == 0

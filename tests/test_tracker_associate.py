@@ -15,13 +15,26 @@ S = 1_000_000_000
 V = 13.4  # 30 mph
 
 
-def drive(queue: Queue, potholes: list[tuple[float, float]], *, skip: set[int] = frozenset(),  # type: ignore[assignment]
-          t0: int = 0, outage: tuple[float, float] | None = None) -> tuple[TrackerEngine, list[Alert], list[Pothole]]:
+def drive(
+    queue: Queue,
+    potholes: list[tuple[float, float]],
+    *,
+    skip: set[int] = frozenset(),  # type: ignore[assignment]
+    t0: int = 0,
+    outage: tuple[float, float] | None = None,
+) -> tuple[TrackerEngine, list[Alert], list[Pothole]]:
     """Drive north from n=0 to n=80 at V; every 1/30 s each pothole 4-20 m ahead is observed (fusion)."""
     alerts: list[Alert] = []
     holes: list[Pothole] = []
-    eng = TrackerEngine(TrackerConfig(), queue, (1.0, 0.0), ProvenanceBase("t", "c", "k", ""), source="test",
-                        publish_alert=alerts.append, publish_pothole=holes.append)
+    eng = TrackerEngine(
+        TrackerConfig(),
+        queue,
+        (1.0, 0.0),
+        ProvenanceBase("t", "c", "k", ""),
+        source="test",
+        publish_alert=alerts.append,
+        publish_pothole=holes.append,
+    )
     dt = 1 / 30
     steps = int(80 / V / dt)
     for i in range(steps):
@@ -33,8 +46,17 @@ def drive(queue: Queue, potholes: list[tuple[float, float]], *, skip: set[int] =
         eng.on_speed(speed(t, V, 0.0, i))
         for k, (e, n) in enumerate(potholes):
             if k not in skip and 4.0 <= n - north <= 20.0:
-                eng.on_observation(observation(t, north, (e, n), track_id=k + 1, seq=i, sigma=0.05,
-                                               status="final" if n - north < 5 else "provisional"))
+                eng.on_observation(
+                    observation(
+                        t,
+                        north,
+                        (e, n),
+                        track_id=k + 1,
+                        seq=i,
+                        sigma=0.05,
+                        status="final" if n - north < 5 else "provisional",
+                    )
+                )
         eng.tick()
     eng.flush()
     return eng, alerts, holes
@@ -42,7 +64,7 @@ def drive(queue: Queue, potholes: list[tuple[float, float]], *, skip: set[int] =
 
 def test_thirty_observations_one_record_and_second_pass_updates(tmp_path: Path) -> None:
     with Queue(tmp_path / "q.sqlite") as q:
-        eng, alerts, holes = drive(q, [(0.3, 40.0)])
+        _eng, alerts, holes = drive(q, [(0.3, 40.0)])
         assert q.count() == 1
         p = next(q.potholes())
         assert p.observations >= 30 and p.depth_max_m is not None and abs(p.depth_max_m - 0.04) < 1e-6
@@ -51,7 +73,7 @@ def test_thirty_observations_one_record_and_second_pass_updates(tmp_path: Path) 
         assert any(a.kind == "new" and a.severity == "moderate" for a in alerts)
         assert sum(a.kind == "new" for a in alerts) == 1  # once per track, not per observation
         # the second drive updates the same record (and announces it as known before the sensors see it)
-        eng2, alerts2, holes2 = drive(q, [(0.3, 40.0)], t0=3600 * S)
+        _eng2, alerts2, holes2 = drive(q, [(0.3, 40.0)], t0=3600 * S)
         assert q.count() == 1 and [h.status for h in holes2] == ["updated"]
         p2 = q.get(p.uuid)
         assert p2 is not None and p2.passes_seen == 2 and p2.observations > p.observations

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from tracker_sim import FRAME, fix, speed
+from tracker_sim import FRAME, fix
 
 from edge.messages import GnssFix
 from services.tracking.geodesy import LocalFrame
@@ -42,8 +42,22 @@ def test_heading_from_successive_positions_when_slow() -> None:
     f = LocalFrame(lat0, lon0)
     for i in range(3):  # 0.8 m/s east: too slow for course over ground, positions give the heading
         lat, lon, _ = f.to_wgs84(0.8 * i, 0.0)
-        pe.add_fix(GnssFix(stamp_ns=i * S, recv_mono_ns=0, seq=i, source="t", utc_ns=i * S, valid=True, mode=3,
-                           quality="gps", lat_deg=lat, lon_deg=lon, speed_mps=0.8, course_deg=200.0))
+        pe.add_fix(
+            GnssFix(
+                stamp_ns=i * S,
+                recv_mono_ns=0,
+                seq=i,
+                source="t",
+                utc_ns=i * S,
+                valid=True,
+                mode=3,
+                quality="gps",
+                lat_deg=lat,
+                lon_deg=lon,
+                speed_mps=0.8,
+                course_deg=200.0,
+            )
+        )
     p = pe.pose_at(2 * S)
     assert p is not None and p.heading_rad == pytest.approx(math.pi / 2, abs=0.01)
 
@@ -82,6 +96,7 @@ def test_yaw_rate_turns_the_dead_reckoned_path() -> None:
 
 def test_no_position_fix_is_rejected_and_counted() -> None:
     pe = PoseEstimator()
-    assert not pe.add_fix(GnssFix(stamp_ns=0, recv_mono_ns=0, seq=0, source="t", utc_ns=0, valid=False, mode=1,
-                                  quality="none"))
+    assert not pe.add_fix(
+        GnssFix(stamp_ns=0, recv_mono_ns=0, seq=0, source="t", utc_ns=0, valid=False, mode=1, quality="none")
+    )
     assert pe.rejected_fixes == 1 and pe.pose_at(0) is None

@@ -47,8 +47,14 @@ def test_tracker_process_alerts_and_stores_through_an_outage(tmp_path: Path) -> 
                     obs_pub.put(observation(t, north, pothole, seq=i))
                 if i == 10:
                     bad = observation(t, north, pothole, seq=i)
-                    obs_pub.put(Observation(**{**{f: getattr(bad, f) for f in bad.__struct_fields__},
-                                               "position_m": (float("nan"), 0.0, 0.0)}))
+                    obs_pub.put(
+                        Observation(
+                            **{
+                                **{f: getattr(bad, f) for f in bad.__struct_fields__},
+                                "position_m": (float("nan"), 0.0, 0.0),
+                            }
+                        )
+                    )
                 time.sleep(0.002)
             got = collect(holes, 1, 10)
             assert len(got) == 1 and got[0].msg.status == "stored" and got[0].msg.observations >= 30, proc.log()

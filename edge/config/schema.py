@@ -159,6 +159,13 @@ class FusionConfig(Section):
     map_length_m: float = 40.0
     cell_m: float = 0.05
     min_depth_m: float = 0.012
+    final_x_m: float = 1.5  # a pothole is measured finally once its centre is this close ahead of the rear axle
+    provisional_x_m: float = 10.0  # ... and provisionally once it is this close (so the tracker can warn)
+    stride_m: float = 2.0  # the bands are examined every this many metres of travel
+    half_width_m: float = 3.6  # the road examined each side of the vehicle
+    frame_buffer_s: float = 1.5  # frames kept for evidence and boxes
+    ground_tolerance_m: float = 0.05  # LiDAR height from the road vs the config: a larger mismatch is a warning
+    ground_tolerance_deg: float = 1.0  # ... and pitch/roll
 
 
 class MonoConfig(Section):
@@ -176,6 +183,32 @@ class MonoConfig(Section):
     w_contour: float = 0.2
     eta1: float = 0.33
     eta2: float = 0.66
+    depth_ref_m: float = 0.10  # the depth (and depth spread) that fills the score's depth terms
+    area_ref_m2: float = 0.5  # the area that fills the score's area term
+    region_level: float = 0.35  # the pothole region: Z at least this (the deepest connected part)
+    max_roi_px: int = 160  # ROIs larger than this (longest side) are worked on downscaled
+    # motion depth (docs/mono.md)
+    baseline_m: float = 1.5  # distance driven between the two frames; the frame gap follows from the speed
+    max_gap_frames: int = 6
+    flow_patch_px: int = 4  # cv2.DISOpticalFlow patch size and stride on the ROI
+    flow_stride_px: int = 2
+    # candidates without detector boxes: motion depth on the near road band, coarse
+    candidate_near_m: float = 4.5  # the band, metres ahead of the rear axle
+    candidate_far_m: float = 9.0
+    candidate_half_width_m: float = 3.0
+    candidate_scale: float = 0.5
+    candidate_min_depth_m: float = 0.015
+    candidate_min_size_m: float = 0.12
+    candidate_every_k: int = 1
+    max_rois: int = 6
+    min_depth_m: float = 0.012  # a region shallower than this is not reported
+    # tracks across frames (one pothole, one track_id)
+    gate_m: float = 0.6
+    min_hits: int = 2  # observations of a track before it is published
+    max_missed_frames: int = 8
+    evidence_jpeg_quality: int = 80
+    onnx_output: Literal["depth", "disparity"] = "disparity"  # what the relative-depth model outputs
+    onnx_threads: int = 1
 
 
 class TrackerConfig(Section):

@@ -1,34 +1,50 @@
 """Rays against the procedural surface, with occlusion, in batches.
 
-1. Every descending ray meets the intact road (grade and crown): start on the plane through the ground under
-   its origin, then secant steps on f(r) = ray_z(r) - base(r). (s, t) come from one nearest-sample query;
-   later steps move them along that sample's tangent frame, exact on the 0.25 m route samples.
-2. A ray whose path between z = base + max_raise and z = base - max_depth passes near a feature (pothole or
-   distractor with a height) is marched: N samples along that stretch, the first one below the surface, then
-   bisection. So a near rim shadows the interior, and a far wall stops the ray.
-3. Roughness (mm scale) is added by two fixed-point steps.
+1. Every descending ray meets the intact road (grade and crown) analytically: the crown is the lower of two
+   planes in the route frame of the sample nearest the ray's origin, so the hit is where the ray has gone
+   below both (one KD-tree query per distinct origin: a LiDAR firing sequence or a camera frame shares one).
+2. Features (potholes, distractors with a height) are found per ray by its horizontal path between
+   z = base + the feature's raise and z = base - its depth (a box test, then the exact chord of the feature's
+   bounding circle). A ray whose plane hit lies off every feature it passes over, with no raised feature
+   among them, hits the plane (the surface is never above the intact road there). The others are marched:
+   samples every MARCH_STEP_M (horizontal) along that stretch, evaluating only the features the ray passes,
+   the first one below the surface, then bisection. So a near rim shadows the interior, a far wall stops the
+   ray and a raised feature is met before its base.
+3. Roughness (mm scale) is added by two Newton steps along the ray.
 Returns the range along each ray (NaN where nothing is hit).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
-from tools.sim.surface import Surface
+from tools.sim.distractors import Distractor
+from tools.sim.potholes import Pothole
+from tools.sim.road import Road
+from tools.sim.surface import Groups, Surface
 
-MARCH_STEPS = 48
+MARCH_STEP_M = 0.015  # horizontal spacing of the march samples
+MARCH_MIN, MARCH_MAX = 4, 128
 BISECT_STEPS = 7
 MIN_DESCENT = 0.004  # |dz| of a unit ray below which it never meets the road
+BAND_MARGIN_M = 0.01  # above and below a feature's height range (as Surface.max_raise_m / max_depth_m)
+CIRCLE_PAD_M = 0.02
 
 
 class _Frame:
-    """Route coordinates of points near a set of reference points, by the reference's tangent frame."""
+    """The route's tangent frame at the sample nearest each ray's origin (one tree query per distinct origin)."""
 
     def __init__(self, surface: Surface, x: np.ndarray, y: np.ndarray) -> None:
         road = surface.road
-        pts = np.stack([x, y], axis=1)
-        _, idx = road._tree.query(pts, workers=1)
-        self.road = road
+        new = np.ones(x.size, dtype=bool)
+        new[1:] = (x[1:] != x[:-1]) | (y[1:] != y[:-1])
+        first = np.flatnonzero(new)
+        _, iu = road._tree.query(np.stack([x[first], y[first]], axis=1), workers=1)
+        idx = np.asarray(iu)[np.cumsum(new) - 1]
+        self.road: Road = road
         self.x0 = road.xy[idx, 0]
         self.y0 = road.xy[idx, 1]
         self.s0 = road.s[idx]
@@ -42,6 +58,63 @@ class _Frame:
         t = -dx * self.sn[sel] + dy * self.c[sel]
         return self.road.base_height_st(s, t)
 
+    def plane_hit(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(range to the intact road or inf, the ray's descent per metre relative to the road, a lower bound)."""
+        spec = self.road.spec
+        g, cs = spec.grade, spec.cross_slope
+        dx, dy = o[:, 0] - self.x0, o[:, 1] - self.y0
+        so = self.s0 + dx * self.c + dy * self.sn
+        to = -dx * self.sn + dy * self.c
+        da = d[:, 0] * self.c + d[:, 1] * self.sn
+        dt = -d[:, 0] * self.sn + d[:, 1] * self.c
+        lam = np.zeros(o.shape[0])
+        desc = np.full(o.shape[0], np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for sign in (1.0, -1.0):  # base = min over the two planes g s -/+ cs t
+                num = g * so - sign * cs * to - o[:, 2]
+                den = d[:, 2] - g * da + sign * cs * dt
+                li = np.where(num >= 0, 0.0, np.where(den < 0, num / den, np.inf))
+                lam = np.maximum(lam, li)
+                desc = np.minimum(desc, -den)
+        return lam, np.maximum(desc, 1e-4)
+
+
+@dataclass
+class CastResult:
+    r: np.ndarray  # (N,) range along each ray, NaN for no hit
+    marched: np.ndarray  # (N,) True where the ray was marched (its hit may lie on a feature)
+
+
+def _band(f: Pothole | Distractor) -> tuple[float, float, bool]:
+    """(raise, depth) margins of a feature's height range around the intact road, and whether it is raised."""
+    if isinstance(f, Pothole):
+        return BAND_MARGIN_M, f.spec.depth_m + BAND_MARGIN_M, False
+    h = f.spec.height_m
+    return max(h, 0.0) + BAND_MARGIN_M, max(-h, 0.0) + BAND_MARGIN_M, h > 0
+
+
+def _ragged(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """Concatenated ranges starts[i] .. starts[i] + lens[i] - 1."""
+    tot = int(lens.sum())
+    if tot == 0:
+        return np.zeros(0, dtype=np.intp)
+    return np.arange(tot, dtype=np.intp) + np.repeat(starts - np.cumsum(lens) + lens, lens)
+
+
+def _roughness(road: Road, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """road.roughness (within 1e-6 m): the phases of a local origin in float64, the sinusoids in float32."""
+    if x.size == 0:
+        return np.zeros(0)
+    x0, y0 = math.floor(float(x[0])), math.floor(float(y[0]))
+    dx = (x - x0).astype(np.float32)
+    dy = (y - y0).astype(np.float32)
+    out = np.zeros(x.size, dtype=np.float32)
+    for kx, ky, ph, a in zip(road._kx, road._ky, road._ph, road._amp, strict=True):
+        phase = math.fmod(float(ph) + float(kx) * x0 + float(ky) * y0, 2 * math.pi)
+        arg = np.float32(kx) * dx + np.float32(ky) * dy + np.float32(phase)
+        out += np.float32(a) * np.sin(arg)
+    return out.astype(np.float64)
+
 
 def cast(
     surface: Surface,
@@ -49,96 +122,152 @@ def cast(
     d: np.ndarray,
     features: list | None = None,
     roughness: bool = True,
+    max_range: float = math.inf,
 ) -> np.ndarray:
-    """(N,) range along unit rays d from origins o (world ENU, metres), NaN for no hit."""
+    """(N,) range along unit rays d from origins o (world ENU, metres), NaN for no hit (or beyond max_range)."""
+    return cast_rays(surface, o, d, features, roughness, max_range).r
+
+
+def cast_rays(
+    surface: Surface,
+    o: np.ndarray,
+    d: np.ndarray,
+    features: list | None = None,
+    roughness: bool = True,
+    max_range: float = math.inf,
+) -> CastResult:
+    """As cast, also saying which rays were marched near a feature."""
     n = o.shape[0]
     r = np.full(n, np.nan)
-    down = d[:, 2] < -MIN_DESCENT
-    idx = np.flatnonzero(down)
+    marched = np.zeros(n, dtype=bool)
+    idx = np.flatnonzero(d[:, 2] < -MIN_DESCENT)
     if idx.size == 0:
-        return r
+        return CastResult(r, marched)
     oo, dd = o[idx], d[idx]
     fr = _Frame(surface, oo[:, 0], oo[:, 1])
-    zg = fr.base(oo[:, 0], oo[:, 1])
-    r0 = (oo[:, 2] - zg) / -dd[:, 2]
-
-    def f(rr: np.ndarray, sel: np.ndarray | slice = slice(None)) -> np.ndarray:
-        p = oo[sel] + rr[:, None] * dd[sel]
-        return p[:, 2] - fr.base(p[:, 0], p[:, 1], sel)
-
-    # secant on the intact road
-    r1 = r0 * 1.02 + 0.01
-    f0, f1 = f(r0), f(r1)
-    for _ in range(4):
-        den = f1 - f0
-        safe = np.abs(den) > 1e-12
-        r2 = np.where(safe, r1 - f1 * (r1 - r0) / np.where(safe, den, 1.0), r1)
-        r2 = np.clip(r2, 0.0, 1e4)
-        r0, f0, r1 = r1, f1, r2
-        f1 = f(r1)
-    rb = r1
-    ok = np.isfinite(rb) & (rb > 0) & (rb < 1e4)
-
-    # march near features
-    lo_h = surface.max_raise_m
-    hi_h = surface.max_depth_m
-    dz = -dd[:, 2]
-    r_lo = np.maximum(rb - lo_h / dz * 1.2, 0.0)
-    r_hi = rb + hi_h / dz * 1.2
-    feats = (
-        features
-        if features is not None
-        else surface.potholes + [x for x in surface.distractors if x.spec.height_m != 0.0]
-    )
-    march = np.zeros(idx.size, dtype=bool)
-    if feats:
-        plo = oo[:, :2] + r_lo[:, None] * dd[:, :2]
-        phi = oo[:, :2] + r_hi[:, None] * dd[:, :2]
-        seg = phi - plo
-        seg2 = np.maximum((seg**2).sum(axis=1), 1e-12)
-        for ft in feats:
-            cxy = np.array([ft.cx, ft.cy])
-            u = np.clip(((cxy - plo) * seg).sum(axis=1) / seg2, 0.0, 1.0)
-            dist2 = ((plo + u[:, None] * seg - cxy) ** 2).sum(axis=1)
-            march |= dist2 < (ft.bound_m + 0.02) ** 2
-    march &= ok
+    rb, desc = fr.plane_hit(oo, dd)
+    ok = np.isfinite(rb) & (rb < min(1e4, max_range + 1.0))
+    feats = features if features is not None else surface.height_features
     rr = rb.copy()
-    mi = np.flatnonzero(march)
+    mi, groups = _candidates(surface, fr, oo, dd, rb, desc, ok, feats)
     if mi.size:
-        rr[mi] = _march(surface, fr, oo, dd, mi, r_lo[mi], r_hi[mi])
-    # roughness: fixed-point steps along the ray
-    for _ in range(2 if roughness else 0):
+        rr[mi] = _march(surface, fr, oo, dd, mi, groups)
+    for _ in range(2 if roughness else 0):  # Newton steps on roughness (and the feature under the hit)
         p = oo + rr[:, None] * dd
-        rough = surface.road.roughness(p[:, 0], p[:, 1])
-        feat_h = np.zeros(idx.size)
+        g = p[:, 2] - fr.base(p[:, 0], p[:, 1])
+        okx = np.flatnonzero(ok)
+        g[okx] -= _roughness(surface.road, p[okx, 0], p[okx, 1])
         if mi.size:
-            feat_h[mi] = surface.feature_height(p[mi, 0], p[mi, 1])
-        g = p[:, 2] - (fr.base(p[:, 0], p[:, 1]) + feat_h + rough)
-        rr = rr + g / dz
-    r[idx] = np.where(ok, rr, np.nan)
-    return r
+            g[mi] -= surface.feature_height(p[mi, 0], p[mi, 1], groups[1])
+        rr = rr + g / desc
+    r[idx] = np.where(ok & (rr <= max_range), rr, np.nan)
+    marched[idx[mi]] = True
+    return CastResult(r, marched)
+
+
+def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb: np.ndarray, desc: np.ndarray,
+                ok: np.ndarray, feats: list) -> tuple[np.ndarray, tuple[np.ndarray, Groups, np.ndarray]]:  # fmt: skip
+    """The rays to march (indices), their [lo, hi] march ranges and per-feature groups (march-local indices)."""
+    empty: tuple[np.ndarray, tuple[np.ndarray, Groups, np.ndarray]] = (
+        np.zeros(0, dtype=np.intp), (np.zeros(0), [], np.zeros(0)))  # fmt: skip
+    oki = np.flatnonzero(ok)
+    if not feats or oki.size == 0:
+        return empty
+    bands = [_band(f) for f in feats]
+    up_max = max(b[0] for b in bands)
+    dn_max = max(b[1] for b in bands)
+    ox, oy, dx, dy = oo[oki, 0], oo[oki, 1], dd[oki, 0], dd[oki, 1]
+    rbk, dk = rb[oki], desc[oki]
+    l_lo, l_hi = rbk - up_max / dk, rbk + dn_max / dk
+    xa, xb = ox + l_lo * dx, ox + l_hi * dx
+    ya, yb = oy + l_lo * dy, oy + l_hi * dy
+    xmin, xmax = np.minimum(xa, xb), np.maximum(xa, xb)
+    ymin, ymax = np.minimum(ya, yb), np.maximum(ya, yb)
+    pr, pf, plo, phi, praise = [], [], [], [], []
+    for fi, f in enumerate(feats):
+        rad = f.bound_m + CIRCLE_PAD_M
+        c = np.flatnonzero((xmax > f.cx - rad) & (xmin < f.cx + rad) & (ymax > f.cy - rad) & (ymin < f.cy + rad))
+        if c.size == 0:
+            continue
+        ex, ey, ux, uy = ox[c] - f.cx, oy[c] - f.cy, dx[c], dy[c]
+        qa = np.maximum(ux * ux + uy * uy, 1e-12)
+        qb = ex * ux + ey * uy
+        disc = qb * qb - qa * (ex * ex + ey * ey - rad * rad)
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        up, dn, raised = bands[fi]
+        lo = np.maximum(rbk[c] - up / dk[c], (-qb - sq) / qa)
+        hi = np.minimum(rbk[c] + dn / dk[c], (-qb + sq) / qa)
+        keep = (disc > 0) & (lo < hi)
+        if not keep.any():
+            continue
+        pr.append(oki[c[keep]])
+        pf.append(np.full(int(keep.sum()), fi))
+        plo.append(lo[keep])
+        phi.append(hi[keep])
+        praise.append(np.full(int(keep.sum()), raised))
+    if not pr:
+        return empty
+    ray, fid, lo_p, hi_p, rz_p = (np.concatenate(a) for a in (pr, pf, plo, phi, praise))
+    has = np.zeros(oo.shape[0], dtype=bool)
+    has[ray] = True
+    cand = np.flatnonzero(has)
+    loc = np.full(oo.shape[0], -1, dtype=np.intp)
+    loc[cand] = np.arange(cand.size)
+    lc = loc[ray]
+    lo = np.full(cand.size, np.inf)
+    hi = np.full(cand.size, -np.inf)
+    np.minimum.at(lo, lc, lo_p)
+    np.maximum.at(hi, lc, hi_p)
+    raised = np.zeros(cand.size, dtype=bool)
+    raised[lc[rz_p]] = True
+    order = np.argsort(fid, kind="stable")
+    lc_sorted, fid_sorted = lc[order], fid[order]
+    cuts = np.searchsorted(fid_sorted, np.arange(len(feats) + 1))
+    cgroups: Groups = [(feats[k], lc_sorted[cuts[k]:cuts[k + 1]]) for k in range(len(feats)) if cuts[k + 1] > cuts[k]]
+    # a ray whose plane hit is off every feature (and none raised) hits the plane
+    rbc = rb[cand]
+    pb = oo[cand] + rbc[:, None] * dd[cand]
+    fh0 = surface.feature_height(pb[:, 0], pb[:, 1], cgroups)
+    need = raised | (fh0 != 0.0)
+    if not need.any():
+        return empty
+    lo = np.where(raised, lo, rbc)
+    hi = np.maximum(hi, rbc * (1 + 1e-9) + 1e-4)
+    mloc = np.full(cand.size, -1, dtype=np.intp)
+    mloc[need] = np.arange(int(need.sum()))
+    groups: Groups = []
+    for f, g in cgroups:
+        m = mloc[g]
+        m = m[m >= 0]
+        if m.size:
+            groups.append((f, m))
+    return cand[need], (lo[need], groups, hi[need])
 
 
 def _march(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, mi: np.ndarray,
-           r_lo: np.ndarray, r_hi: np.ndarray) -> np.ndarray:  # fmt: skip
-    k = np.linspace(0.0, 1.0, MARCH_STEPS)
-    rs = r_lo[:, None] + (r_hi - r_lo)[:, None] * k[None, :]  # (M, K)
-    o = oo[mi][:, None, :]
-    d = dd[mi][:, None, :]
-    p = o + rs[..., None] * d
-    sel = np.repeat(mi, MARCH_STEPS)
-    px, py = p[..., 0].ravel(), p[..., 1].ravel()
-    h = fr.base(px, py, sel) + surface.feature_height(px, py)
-    below = (p[..., 2].ravel() - h).reshape(rs.shape) < 0
-    first = np.where(below.any(axis=1), below.argmax(axis=1), MARCH_STEPS - 1)
-    first = np.maximum(first, 1)
-    rows = np.arange(mi.size)
-    a = rs[rows, first - 1]
-    b = rs[rows, first]
+           bounds: tuple[np.ndarray, Groups, np.ndarray]) -> np.ndarray:  # fmt: skip
+    lo, groups, hi = bounds
+    o, d = oo[mi], dd[mi]
+    horiz = np.hypot(d[:, 0], d[:, 1])
+    k = np.clip(np.ceil((hi - lo) * horiz / MARCH_STEP_M).astype(np.intp) + 1, MARCH_MIN, MARCH_MAX)
+    starts = np.cumsum(k) - k
+    ray = np.repeat(np.arange(mi.size), k)
+    j = np.arange(ray.size) - starts[ray]
+    rs = lo[ray] + (hi - lo)[ray] * (j / (k[ray] - 1))
+    px = o[ray, 0] + rs * d[ray, 0]
+    py = o[ray, 1] + rs * d[ray, 1]
+    pz = o[ray, 2] + rs * d[ray, 2]
+    sgroups: Groups = [(f, _ragged(starts[g], k[g])) for f, g in groups]
+    h = fr.base(px, py, mi[ray]) + surface.feature_height(px, py, sgroups)
+    below = pz < h
+    first = np.minimum.reduceat(np.where(below, j, MARCH_MAX + 1), starts)
+    first = np.maximum(np.where(first > k - 1, k - 1, first), 1)
+    a = rs[starts + first - 1]
+    b = rs[starts + first]
     for _ in range(BISECT_STEPS):
         m = (a + b) / 2
-        q = oo[mi] + m[:, None] * dd[mi]
-        hm = fr.base(q[:, 0], q[:, 1], mi) + surface.feature_height(q[:, 0], q[:, 1])
+        q = o + m[:, None] * d
+        hm = fr.base(q[:, 0], q[:, 1], mi) + surface.feature_height(q[:, 0], q[:, 1], groups)
         under = q[:, 2] < hm
         b = np.where(under, m, b)
         a = np.where(under, a, m)

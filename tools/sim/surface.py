@@ -9,12 +9,16 @@ import numpy as np
 
 from tools.sim.distractors import ALBEDO, INTENSITY, Distractor
 from tools.sim.potholes import Pothole
-from tools.sim.road import Road
+from tools.sim.road import STEP_M, Road
 from tools.sim.scenario import Scenario
 
 ASPHALT_INTENSITY = 25.0
 PAINT_INTENSITY = 110.0
 WATER_INTENSITY = 3.0
+PAINT_ALBEDO = 3.2
+OFF_ROAD_ALBEDO = 0.8
+
+Groups = list[tuple[Pothole | Distractor, np.ndarray]]
 
 
 class Surface:
@@ -46,16 +50,40 @@ class Surface:
                 out.append((f, np.flatnonzero(m)))
         return out
 
-    def feature_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Potholes (visible surface, water included) and distractors relative to the intact road."""
+    @property
+    def height_features(self) -> list[Pothole | Distractor]:
+        """The features that change the surface height (potholes and distractors with a height)."""
+        return [*self.potholes, *(d for d in self.distractors if d.spec.height_m != 0.0)]
+
+    @staticmethod
+    def _within(groups: Groups, x: np.ndarray, y: np.ndarray, kind: type) -> list[tuple[Pothole | Distractor, np.ndarray]]:
+        """The (feature, indices) candidates of groups narrowed to each feature's bounding box (as _near does)."""
+        out: list[tuple[Pothole | Distractor, np.ndarray]] = []
+        for f, idx in groups:
+            if not isinstance(f, kind) or idx.size == 0:
+                continue
+            b = f.bound_m
+            m = (np.abs(x[idx] - f.cx) < b) & (np.abs(y[idx] - f.cy) < b)
+            if m.any():
+                out.append((f, idx[m]))
+        return out
+
+    def feature_height(self, x: np.ndarray, y: np.ndarray, groups: Groups | None = None) -> np.ndarray:
+        """Potholes (visible surface, water included) and distractors relative to the intact road.
+
+        groups: optional (feature, point indices) candidates, in this surface's feature order; every point within
+        a feature's bounding box must be among its candidates (then the result equals the one without groups,
+        at the cost of the candidates only)."""
         x = np.ravel(np.asarray(x, dtype=np.float64))
         y = np.ravel(np.asarray(y, dtype=np.float64))
+        pots = self._near(self.potholes, x, y) if groups is None else self._within(groups, x, y, Pothole)
+        dists = self._near(self.distractors, x, y) if groups is None else self._within(groups, x, y, Distractor)
         dep = np.zeros(x.size)
-        for f, idx in self._near(self.potholes, x, y):
+        for f, idx in pots:
             assert isinstance(f, Pothole)
             dep[idx] = np.maximum(dep[idx], f.visible_depression(x[idx], y[idx]))
         h = -dep
-        for f, idx in self._near(self.distractors, x, y):
+        for f, idx in dists:
             assert isinstance(f, Distractor)
             h[idx] += f.height(x[idx], y[idx])
         return h
@@ -83,19 +111,43 @@ class Surface:
             m[idx] = True
         return m
 
-    def appearance(self, x: np.ndarray, y: np.ndarray, st: tuple[np.ndarray, np.ndarray] | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-        """(albedo factor, LiDAR intensity, water mask) of surface points (flattened); st: their (s, t) if known."""
+    def road_albedo(self, paint: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Camera albedo factor of the intact road: asphalt 1, paint 3.2, off the road 0.8 (dtype of t)."""
+        alb = np.where(paint > 0, np.asarray(PAINT_ALBEDO, t.dtype), np.asarray(1.0, t.dtype))
+        return np.where(np.abs(t) > self.road.half_width_m + 0.6, np.asarray(OFF_ROAD_ALBEDO, t.dtype), alb)
+
+    def route_st(self, x: np.ndarray, y: np.ndarray, s_hint: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """(s, t) of world points near s_hint (within tens of metres): the road.st projection, found without
+        the tree: the sample nearest the projection on the hint's tangent, then on that sample's tangent
+        (twice). Equal to road.st but where the nearest sample is a tie (then within micrometres)."""
+        road = self.road
+        x = np.ravel(np.asarray(x, dtype=np.float64))
+        y = np.ravel(np.asarray(y, dtype=np.float64))
+        last = road.s.size - 1
+        j = np.clip(np.rint((np.asarray(s_hint, dtype=np.float64) - road.s[0]) / STEP_M), 0, last).astype(np.intp)
+        j = np.broadcast_to(j, x.shape)
+        for _ in range(3):
+            c, sn = np.cos(road.psi[j]), np.sin(road.psi[j])
+            s = road.s[j] + (x - road.xy[j, 0]) * c + (y - road.xy[j, 1]) * sn
+            j = np.clip(np.rint((s - road.s[0]) / STEP_M), 0, last).astype(np.intp)
+        dx, dy = x - road.xy[j, 0], y - road.xy[j, 1]
+        c, sn = np.cos(road.psi[j]), np.sin(road.psi[j])
+        return road.s[j] + dx * c + dy * sn, -dx * sn + dy * c
+
+    def appearance(self, x: np.ndarray, y: np.ndarray, st: tuple[np.ndarray, np.ndarray] | None = None,
+                   groups: Groups | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """(albedo factor, LiDAR intensity, water mask) of surface points (flattened); st: their (s, t) if known;
+        groups: (feature, indices) candidates as for feature_height (all features, not only those with a height)."""
         x = np.ravel(np.asarray(x, dtype=np.float64))
         y = np.ravel(np.asarray(y, dtype=np.float64))
         s, t = self.road.st(x, y) if st is None else (np.ravel(st[0]), np.ravel(st[1]))
         paint = self.road.paint(s, t)
-        alb = 1.0 + paint * 2.2
+        alb = self.road_albedo(paint, t)
         inten = ASPHALT_INTENSITY + paint * (PAINT_INTENSITY - ASPHALT_INTENSITY)
-        off = np.abs(t) > self.road.half_width_m + 0.6
-        alb = np.where(off, 0.8, alb)
         water = np.zeros(x.size, dtype=bool)
-        for f, idx in self._near(self.potholes, x, y):
+        pots = self._near(self.potholes, x, y) if groups is None else self._within(groups, x, y, Pothole)
+        dists = self._near(self.distractors, x, y) if groups is None else self._within(groups, x, y, Distractor)
+        for f, idx in pots:
             assert isinstance(f, Pothole)
             d = f.depression(x[idx], y[idx])
             inside = d > 0
@@ -104,7 +156,7 @@ class Surface:
             w = f.water(x[idx], y[idx])
             water[idx] |= w
             inten[idx] = np.where(w, WATER_INTENSITY, inten[idx])
-        for f, idx in self._near(self.distractors, x, y):
+        for f, idx in dists:
             assert isinstance(f, Distractor)
             m = f.mask(x[idx], y[idx])
             alb[idx] = np.where(m, alb[idx] * ALBEDO[f.spec.kind], alb[idx])

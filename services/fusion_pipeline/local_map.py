@@ -1,0 +1,121 @@
+"""The rolling local map: road points accumulated in the odometry frame as per-cell sums, never a point list.
+
+Cells of ``cell_m`` (5 cm) are grouped in square tiles of ``TILE`` x ``TILE`` cells held in a dict by tile index,
+so the map follows the vehicle anywhere in the plane (curves, turns) and costs memory only where it has seen
+road. Each cell holds (count, sum z, sum z^2); a sweep is added with one ``np.bincount`` per sum over the
+sweep's bounding box of cells, then the box is added into the tiles it covers. Tiles farther than the map length
+from the vehicle are dropped. ``window`` gives a dense block of cells for the detector: count (the observed
+mask is count > 0), mean height and its standard deviation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TILE = 128
+
+
+@dataclass
+class Tile:
+    count: np.ndarray  # (TILE, TILE) int32
+    sum_z: np.ndarray  # float64
+    sum_z2: np.ndarray
+    newest_ns: int = 0
+
+
+@dataclass
+class Window:
+    """A dense block of cells: rows along odometry x, columns along y; cell (i, j) spans x0 + i*step ..."""
+
+    count: np.ndarray
+    mean: np.ndarray  # NaN where count == 0
+    std: np.ndarray
+    x0: float
+    y0: float
+    step: float
+    newest_ns: int
+
+    @property
+    def observed(self) -> np.ndarray:
+        return self.count > 0
+
+
+class LocalMap:
+    def __init__(self, cell_m: float = 0.05, length_m: float = 40.0) -> None:
+        if not (cell_m > 0 and length_m > 0):
+            raise ValueError(f"cell_m and length_m must be positive; got {cell_m}, {length_m}")
+        self.cell = cell_m
+        self.length = length_m
+        self.tiles: dict[tuple[int, int], Tile] = {}
+        self.points = 0
+
+    def add(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, stamp_ns: int = 0) -> int:
+        """Accumulate points (odometry frame); returns how many were added."""
+        if x.size == 0:
+            return 0
+        ix = np.floor(x / self.cell).astype(np.int64)
+        iy = np.floor(y / self.cell).astype(np.int64)
+        ix0, iy0 = int(ix.min()), int(iy.min())
+        nx, ny = int(ix.max()) - ix0 + 1, int(iy.max()) - iy0 + 1
+        key = (ix - ix0) * ny + (iy - iy0)
+        size = nx * ny
+        cnt = np.bincount(key, minlength=size).reshape(nx, ny)
+        sz = np.bincount(key, weights=z, minlength=size).reshape(nx, ny)
+        sz2 = np.bincount(key, weights=z * z, minlength=size).reshape(nx, ny)
+        for tx in range(ix0 // TILE, (ix0 + nx - 1) // TILE + 1):
+            for ty in range(iy0 // TILE, (iy0 + ny - 1) // TILE + 1):
+                a0, a1 = max(tx * TILE, ix0), min((tx + 1) * TILE, ix0 + nx)
+                b0, b1 = max(ty * TILE, iy0), min((ty + 1) * TILE, iy0 + ny)
+                c = cnt[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
+                if not c.any():
+                    continue
+                t = self.tiles.get((tx, ty))
+                if t is None:
+                    t = self.tiles[(tx, ty)] = Tile(np.zeros((TILE, TILE), np.int32), np.zeros((TILE, TILE)),
+                                                    np.zeros((TILE, TILE)))  # fmt: skip
+                sl = (slice(a0 - tx * TILE, a1 - tx * TILE), slice(b0 - ty * TILE, b1 - ty * TILE))
+                t.count[sl] += c.astype(np.int32)
+                t.sum_z[sl] += sz[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
+                t.sum_z2[sl] += sz2[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
+                t.newest_ns = max(t.newest_ns, stamp_ns)
+        self.points += int(x.size)
+        return int(x.size)
+
+    def evict(self, x: float, y: float) -> int:
+        """Drop tiles whose centre is farther than the map length (plus a tile) from (x, y); returns how many."""
+        span = TILE * self.cell
+        reach = self.length + span
+        gone = [k for k in self.tiles if math.hypot((k[0] + 0.5) * span - x, (k[1] + 0.5) * span - y) > reach]
+        for k in gone:
+            del self.tiles[k]
+        return len(gone)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        return math.floor(x / self.cell), math.floor(y / self.cell)
+
+    def window(self, ix0: int, iy0: int, nx: int, ny: int) -> Window:
+        """Cells ix0..ix0+nx-1 by iy0..iy0+ny-1 as dense arrays."""
+        cnt = np.zeros((nx, ny), np.int32)
+        sz = np.zeros((nx, ny))
+        sz2 = np.zeros((nx, ny))
+        newest = 0
+        for tx in range(ix0 // TILE, (ix0 + nx - 1) // TILE + 1):
+            for ty in range(iy0 // TILE, (iy0 + ny - 1) // TILE + 1):
+                t = self.tiles.get((tx, ty))
+                if t is None:
+                    continue
+                a0, a1 = max(tx * TILE, ix0), min((tx + 1) * TILE, ix0 + nx)
+                b0, b1 = max(ty * TILE, iy0), min((ty + 1) * TILE, iy0 + ny)
+                src = (slice(a0 - tx * TILE, a1 - tx * TILE), slice(b0 - ty * TILE, b1 - ty * TILE))
+                dst = (slice(a0 - ix0, a1 - ix0), slice(b0 - iy0, b1 - iy0))
+                cnt[dst] = t.count[src]
+                sz[dst] = t.sum_z[src]
+                sz2[dst] = t.sum_z2[src]
+                newest = max(newest, t.newest_ns)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = sz / cnt
+            var = np.maximum(sz2 / cnt - mean * mean, 0.0)
+        return Window(cnt, mean, np.sqrt(var), ix0 * self.cell, iy0 * self.cell, self.cell, newest)

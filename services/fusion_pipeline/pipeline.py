@@ -1,0 +1,243 @@
+"""The fusion pipeline in order: speed/fixes -> odometry; each sweep -> deskew -> ground -> map -> band detection.
+
+Two bands of the road are examined as the vehicle moves (every ``stride_m`` of travel): the provisional band
+(centroids crossing ``provisional_x_m`` ahead: seen from afar, credible early so the tracker can warn) and the
+final band (centroids crossing ``final_x_m``: the LiDAR has seen all it will, the outline is covered as far as
+it can be). Each run takes a window of the map around its band (the part that just gained coverage), never the
+whole map. Pure logic: the service feeds it messages and publishes what it returns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.config.schema import Config
+from edge.frames import extrinsic_rt
+from edge.messages import CameraFrame, Clock, DetectionBoxes, GnssFix, LidarScan, Observation, VehicleSpeed
+from services.fusion_pipeline import observation
+from services.fusion_pipeline.deskew import Crop, deskew
+from services.fusion_pipeline.detect import Candidate, Candidates, DetectConfig, Detection, detect
+from services.fusion_pipeline.egomotion import Odometry, compose, inverse
+from services.fusion_pipeline.ground import GroundError, GroundFit, GroundRegion, fit_ground
+from services.fusion_pipeline.local_map import LocalMap
+
+CLOCK_MISMATCH_NS = 2_000_000_000
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    cell_m: float = 0.05
+    map_length_m: float = 40.0
+    crop: Crop = field(default_factory=Crop)
+    ground: GroundRegion = field(default_factory=GroundRegion)
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    final_x_m: float = 1.5
+    provisional_x_m: float = 10.0
+    stride_m: float = 2.0
+    window_back_m: float = 3.0  # window around a band line: this far behind it ...
+    window_ahead_m: float = 3.2  # ... and this far ahead
+    half_width_m: float = 3.6
+    max_residual_m: float = 0.25  # points farther than this from the sweep's ground plane are not road
+    provisional: bool = True
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> PipelineConfig:
+        f = cfg.fusion
+        return cls(
+            cell_m=f.cell_m,
+            map_length_m=f.map_length_m,
+            detect=DetectConfig(min_depth_m=f.min_depth_m),
+            final_x_m=f.final_x_m,
+            provisional_x_m=f.provisional_x_m,
+            stride_m=f.stride_m,
+            half_width_m=f.half_width_m,
+        )
+
+
+@dataclass
+class Counters:
+    sweeps: int = 0
+    points_in: int = 0
+    points_mapped: int = 0
+    no_odometry: int = 0
+    bad_scan: int = 0
+    ground_failed: int = 0
+    clock_mismatch: int = 0
+    detections: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    provisional: int = 0
+    final: int = 0
+
+
+@dataclass
+class BandState:
+    line_m: float
+    last_distance: float = -1e9
+    done: list[tuple[float, float]] = field(default_factory=list)  # odometry centroids already handled
+
+
+class FusionPipeline:
+    def __init__(self, cfg: PipelineConfig, lidar_ext: tuple[np.ndarray, np.ndarray],
+                 source: str = "service-fusion") -> None:  # fmt: skip
+        self.cfg = cfg
+        self.r_ext, self.t_ext = lidar_ext
+        self.source = source
+        self.odo = Odometry()
+        self.map = LocalMap(cfg.cell_m, cfg.map_length_m)
+        self.candidates = Candidates()
+        self.counters = Counters()
+        self.errors: list[tuple[str, str]] = []  # (kind, message) for the process's health, drained by it
+        self.last_ground: GroundFit | None = None
+        self.ground_history: list[GroundFit] = []
+        self.bands = {"final": BandState(cfg.final_x_m), "provisional": BandState(cfg.provisional_x_m)}
+        self.seq = 0
+        self.last_sweep_stamp_ns: int | None = None
+        self.last_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.last_t_ref_ns: int = 0
+        self.lidar_clock: Clock | None = None
+        self.camera = None  # services.fusion_pipeline.boxes.CameraView when a camera is configured
+
+    @classmethod
+    def from_config(cls, cfg: Config, lidar: str | None = None) -> FusionPipeline:
+        name = lidar or cfg.fusion.lidar
+        if name not in cfg.lidar:
+            raise ValueError(f"[fusion].lidar = {name!r} names no [lidar.{name}] section")
+        return cls(PipelineConfig.from_config(cfg), extrinsic_rt(cfg.lidar[name].extrinsic))
+
+    # -- inputs --------------------------------------------------------------------------------------------
+    def on_speed(self, msg: VehicleSpeed) -> bool:
+        return self.odo.add_speed(msg.stamp_ns, msg.speed_mps, msg.yaw_rate_rps)
+
+    def on_fix(self, msg: GnssFix) -> bool:
+        if not msg.valid:
+            return False
+        return self.odo.add_gnss(msg.stamp_ns, msg.speed_mps, msg.course_deg)
+
+    def on_frame(self, msg: CameraFrame) -> None:
+        if self.camera is not None:
+            self.camera.add_frame(msg, self.odo)
+
+    def on_boxes(self, msg: DetectionBoxes, mono_ns: int = 0) -> list[Observation]:
+        if self.camera is None or not self.odo.ready:
+            return []
+        return self.camera.on_boxes(msg, self, mono_ns)
+
+    def _error(self, kind: str, message: str) -> None:
+        self.errors.append((kind, message))
+        if len(self.errors) > 100:
+            del self.errors[:50]
+
+    def on_scan(self, msg: LidarScan, mono_ns: int = 0) -> list[Observation]:
+        """One sweep in; the observations it completes out."""
+        try:
+            xyz = msg.xyz.to_numpy()
+            toff = msg.t_offset_s.to_numpy()
+            if xyz.ndim != 2 or xyz.shape[1] != 3 or toff.shape != (xyz.shape[0],):
+                raise ValueError(f"xyz {xyz.shape} and t_offset_s {toff.shape} do not match")
+        except ValueError as exc:
+            self.counters.bad_scan += 1
+            self._error("bad_scan", f"scan seq {msg.seq} from {msg.source}: {exc}")
+            return []
+        if not self.odo.ready:
+            self.counters.no_odometry += 1
+            return []
+        self.lidar_clock = msg.clock
+        stamp = msg.stamp_ns
+        last = self.odo.last_ns or stamp
+        if abs(stamp - last) > CLOCK_MISMATCH_NS:
+            # a LiDAR clock off from the speed's (no PPS, a device clock): place the sweep at the newest speed
+            self.counters.clock_mismatch += 1
+            self._error("clock_mismatch", f"scan stamp {(stamp - last) / 1e9:+.1f} s from the speed's clock "
+                        f"(LiDAR clock {msg.clock}); sweep placed at the newest speed sample")  # fmt: skip
+            stamp = last
+        self.counters.sweeps += 1
+        self.counters.points_in += int(xyz.shape[0])
+        sw = deskew(xyz, toff, stamp, self.r_ext, self.t_ext, self.odo, self.cfg.crop)
+        if sw.n_kept == 0:
+            return []
+        try:
+            g = fit_ground(sw.xyz, self.cfg.ground)
+            self.last_ground = g
+            self.ground_history.append(g)
+            if len(self.ground_history) > 600:
+                del self.ground_history[:300]
+        except GroundError as exc:
+            self.counters.ground_failed += 1
+            self._error("ground", f"scan seq {msg.seq}: {exc}")
+            if self.last_ground is None:
+                return []
+            g = self.last_ground
+        p = sw.xyz
+        z = p[:, 2] - g.height(p[:, 0], p[:, 1])
+        road = np.abs(z) <= self.cfg.max_residual_m
+        ox, oy = compose(sw.pose_ref, p[road, 0], p[road, 1])
+        self.counters.points_mapped += self.map.add(ox, oy, z[road], msg.stamp_ns)
+        self.map.evict(sw.pose_ref[0], sw.pose_ref[1])
+        self.last_sweep_stamp_ns = msg.stamp_ns
+        self.last_pose = sw.pose_ref
+        self.last_t_ref_ns = sw.t_ref_ns
+        out: list[Observation] = []
+        for name, band in self.bands.items():
+            if name == "provisional" and not self.cfg.provisional:
+                continue
+            if self.odo.distance_m - band.last_distance >= self.cfg.stride_m:
+                band.last_distance = self.odo.distance_m
+                out.extend(self._run_band(name, band, msg.clock, mono_ns))
+        return out
+
+    # -- detection -------------------------------------------------------------------------------------------
+    def _window_cells(self, x_lo: float, x_hi: float) -> tuple[int, int, int, int]:
+        hw = self.cfg.half_width_m
+        cx = np.array([x_lo, x_lo, x_hi, x_hi])
+        cy = np.array([-hw, hw, -hw, hw])
+        ox, oy = compose(self.last_pose, cx, cy)
+        ix0, iy0 = self.map.cell_of(float(ox.min()), float(oy.min()))
+        ix1, iy1 = self.map.cell_of(float(ox.max()), float(oy.max()))
+        return ix0, iy0, ix1 - ix0 + 1, iy1 - iy0 + 1
+
+    def _run_band(self, name: str, band: BandState, clock: Clock, mono_ns: int) -> list[Observation]:
+        c = self.cfg
+        ix0, iy0, nx, ny = self._window_cells(band.line_m - c.window_back_m, band.line_m + c.window_ahead_m)
+        win = self.map.window(ix0, iy0, nx, ny)
+        acc, rej = detect(win, c.detect)
+        for r in rej:
+            key = r.reason.split(" ")[0]
+            self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
+        out: list[Observation] = []
+        # the band: centroids that crossed the line since the previous run (plus slack), not handled before
+        lo = band.line_m - c.stride_m - 1.0
+        for d in acc:
+            vx, vy = inverse(self.last_pose, np.array([d.x]), np.array([d.y]))
+            if not (lo <= float(vx[0]) < band.line_m and abs(float(vy[0])) <= c.half_width_m) or d.touches_edge:
+                continue
+            if any(math.hypot(d.x - x, d.y - y) < 0.4 for x, y in band.done):
+                continue
+            band.done.append((d.x, d.y))
+            if len(band.done) > 200:
+                del band.done[:100]
+            self.counters.detections += 1
+            out.append(self._emit(name, d, clock, mono_ns))
+        return out
+
+    def _emit(self, name: str, d: Detection, clock: Clock, mono_ns: int) -> Observation:
+        cand: Candidate = self.candidates.upsert(d)
+        if name == "final":
+            cand.status = "final"
+            cand.det = d
+            cand.x, cand.y = d.x, d.y
+            self.counters.final += 1
+        else:
+            self.counters.provisional += 1
+        evidence, frame_ns = (None, None)
+        if self.camera is not None and name == "final":
+            evidence, frame_ns = self.camera.evidence(cand, self.odo)
+        cand.published += 1
+        self.seq += 1
+        return observation.build(cand, pose_ref=self.last_pose, stamp_ns=self.last_t_ref_ns, mono_ns=mono_ns,
+                                 seq=self.seq, source=self.source, clock=clock,
+                                 sweep_stamp_ns=self.last_sweep_stamp_ns or self.last_t_ref_ns,
+                                 frame_stamp_ns=frame_ns if frame_ns is not None else cand.evidence_stamp_ns,
+                                 evidence=evidence)  # fmt: skip
