@@ -62,7 +62,8 @@ def spearman_ci(x: list[float], y: list[float]) -> tuple[float | None, list[floa
     return r, [math.tanh(z - h), math.tanh(z + h)]
 
 
-def run_drive(mph: float, n: int, seed: int, distances: list[float], cache: Path, cfg_path: Path | None) -> dict[str, Any]:
+def run_drive(mph: float, n: int, seed: int, distances: list[float], cache: Path,
+              cfg_path: Path | None) -> dict[str, Any]:  # fmt: skip
     cfg = load_config(cfg_path or shipped_config_path())
     cam_cfg = cfg.camera[cfg.mono.camera]
     sc = random_scenario(n, seed, mph)
@@ -128,8 +129,8 @@ def run_drive(mph: float, n: int, seed: int, distances: list[float], cache: Path
                           "outline": [[float(a), float(b)] for a, b in zip(lat[:-1], lon[:-1], strict=True)]
                           if ol.shape[0] >= 3 else None, "score": ob.score})  # fmt: skip
     found = [f if f["outline"] is not None else {k: v for k, v in f.items() if k != "outline"} for f in found]
-    res = match(tr, found)
-    return {"truth": tr, "found": found, "result": res, "rendered": rendered, "render_s": t_render,
+    matched = match(tr, found)
+    return {"truth": tr, "found": found, "result": matched, "rendered": rendered, "render_s": t_render,
             "pipeline_s": t_pipe, "frames": n_proc, "anchor": anchor}  # fmt: skip
 
 
@@ -182,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
             "target_recall_ci": wilson(target_hit, len(target_ids)),
             "frames_rendered": sum(d["rendered"] for d in drives), "render_s": sum(d["render_s"] for d in drives),
             "frames_processed": sum(d["frames"] for d in drives),
-            "pipeline_ms_per_frame": 1000 * sum(d["pipeline_s"] for d in drives) / max(1, sum(d["frames"] for d in drives)),
+            "pipeline_ms_per_frame": 1000 * sum(d["pipeline_s"] for d in drives)
+            / max(1, sum(d["frames"] for d in drives)),
         })  # fmt: skip
         report["per_speed"][f"{mph:g}"] = fig
         print(f"{mph:g} mph: recall {fig['recall']} precision {fig['precision']} depth err {fig['depth_err_mm_mean']} "

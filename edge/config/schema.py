@@ -197,10 +197,10 @@ class MonoConfig(Section):
     candidate_far_m: float = 9.0
     candidate_half_width_m: float = 3.0
     candidate_scale: float = 0.5
-    candidate_min_depth_m: float = 0.015
-    candidate_min_size_m: float = 0.12
+    candidate_min_depth_m: float = 0.02
+    candidate_min_size_m: float = 0.15
     candidate_every_k: int = 1
-    max_rois: int = 6
+    max_rois: int = 3
     min_depth_m: float = 0.012  # a region shallower than this is not reported
     # tracks across frames (one pothole, one track_id)
     gate_m: float = 0.6

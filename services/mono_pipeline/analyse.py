@@ -15,6 +15,8 @@ from services.mono_pipeline.depth_source import Box, DepthKind, DepthPatch
 from services.mono_pipeline.metric import ground_region, measure
 from services.mono_pipeline.severity_score import outer_contour, region_mask, severity
 
+MAX_PLAUSIBLE_DEPTH_M = 0.25  # deeper than this is a failed flow, not a pothole
+
 
 @dataclass
 class Measurement:
@@ -90,13 +92,13 @@ def analyse(patch: DepthPatch, cam: CameraModel, cfg: MonoConfig, stamp_ns: int,
     cu = p.box[0] + (contour[:, 0] + 0.5) / p.scale - 0.5
     cv_ = p.box[1] + (contour[:, 1] + 0.5) / p.scale - 0.5
     g = ground_region(cam, np.column_stack([cu, cv_]))
-    if g is None or g.area_m2 <= 0:
+    if g is None or g.area_m2 <= 0 or not 0.0 < g.centroid_m[0] < 30.0:
         return None
     dmax = dmean = vol = None
     fhwa = None
     if metric:
         mm = measure(depth, region, g.area_m2, g.width_m)
-        if mm.depth_max_m < cfg.min_depth_m:
+        if not cfg.min_depth_m <= mm.depth_max_m <= MAX_PLAUSIBLE_DEPTH_M:
             return None
         dmax, dmean, vol, fhwa = mm.depth_max_m, mm.depth_mean_m, mm.volume_m3, mm.severity_fhwa
     sc = severity(depth, zr, region, cfg, metric=metric, area_m2=g.area_m2)

@@ -99,12 +99,13 @@ class MotionDepth:
         horizon = cam.project(cam.centre_v[None, :] + np.array([[1000.0, 0.0, 0.0]]))[0, 1]
         self.top = int(max(0.0, horizon + horizon_margin_px)) if math.isfinite(horizon) else 0
 
-    def patch(self, pair: FramePair, box: Box, scale: float | None = None) -> DepthPatch:
+    def patch(self, pair: FramePair, box: Box, scale: float | None = None, ring: bool = True) -> DepthPatch:
+        """Depth over ``box`` grown by the ring (ring=False: the box itself, the plane fitted on all of it)."""
         if pair.earlier is None or pair.motion is None:
             raise DepthError("motion depth needs an earlier frame and the motion since")
         cur, prev, motion = pair.current, pair.earlier, pair.motion
         hgt, wid = cur.shape[:2]
-        crop = crop_with_ring(box, wid, hgt, self.ring_frac, self.ring_min_px, self.top)
+        crop = crop_with_ring(box, wid, hgt, self.ring_frac, self.ring_min_px, self.top) if ring else box
         cx0, cy0, cx1, cy1 = crop
         if cx1 - cx0 < 8 or cy1 - cy0 < 8:
             raise DepthError(f"ROI {box} is too small or above the road")
@@ -127,11 +128,11 @@ class MotionDepth:
             cur_c = np.ascontiguousarray(cur_c)
         warped = cv2.warpPerspective(prev, m_warp, (w_s, h_s), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                      borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
-        flow = self.flow.calc(cur_c, warped, None)
-        ix0 = int(round((box[0] - cx0) / sx))
-        iy0 = int(round((box[1] - cy0) / sy))
-        ix1 = int(round((box[2] - cx0) / sx))
-        iy1 = int(round((box[3] - cy0) / sy))
+        flow = np.asarray(self.flow.calc(np.asarray(cur_c, np.uint8), np.asarray(warped, np.uint8), None))  # type: ignore[call-overload]
+        ix0 = round((box[0] - cx0) / sx)
+        iy0 = round((box[1] - cy0) / sy)
+        ix1 = round((box[2] - cx0) / sx)
+        iy1 = round((box[3] - cy0) / sy)
         inner = (max(0, ix0), max(0, iy0), min(w_s, ix1), min(h_s, iy1))
         flow = remove_ring_affine(flow, inner)
         jj, ii = np.meshgrid(np.arange(w_s, dtype=np.float64), np.arange(h_s, dtype=np.float64))

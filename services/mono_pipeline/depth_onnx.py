@@ -53,7 +53,7 @@ class OnnxDepth:
         out = np.asarray(self.session.run(None, {self.input_name: np.ascontiguousarray(x)})[0], dtype=np.float32)
         out = out.reshape(out.shape[-2], out.shape[-1])
         if out.shape != (h, w):
-            out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+            out = np.asarray(cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR), dtype=np.float32)
         d = self.sign * out
         self._cache = (pair.current_stamp_ns, d)
         return d

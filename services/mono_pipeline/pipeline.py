@@ -83,6 +83,11 @@ class MonoPipeline:
         best = min(older, key=lambda f: abs(f[0] - target))
         return best if abs(best[0] - target) < 0.75 * 1e9 / self.fps * max(1, gap) else None
 
+    def remember(self, bgr: np.ndarray, stamp_ns: int) -> None:
+        """Keep a frame that is not processed (dropped while busy) as a possible earlier frame."""
+        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+        self.frames.append((stamp_ns, gray))
+
     def process(self, bgr: np.ndarray, stamp_ns: int, boxes: np.ndarray | None = None) -> FrameResult:
         t0 = time.perf_counter()
         gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
@@ -104,11 +109,11 @@ class MonoPipeline:
         if boxes is not None:
             rois = boxes_from_detector(boxes, gray.shape[1], gray.shape[0], self.cfg.max_rois)
             res.roi_source = "boxes"
-        elif pair.motion is not None and self.band is not None and sp is not None and sp[0] > 1.0 and (
+        elif pair.motion is not None and self.band is not None and sp is not None and sp[0] > 0.2 and (
             self.frame_count % max(1, self.cfg.candidate_every_k) == 0
         ):
             try:
-                bp = self.band_source.patch(pair, self.band, scale=self.cfg.candidate_scale)
+                bp = self.band_source.patch(pair, self.band, scale=self.cfg.candidate_scale, ring=False)
                 rois = candidates(bp, self.cam, self.cfg.candidate_min_depth_m, self.cfg.candidate_min_size_m,
                                   self.cfg.max_rois)  # fmt: skip
                 res.roi_source = "motion-candidates"

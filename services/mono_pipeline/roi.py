@@ -43,9 +43,9 @@ def candidates(patch: DepthPatch, cam: CameraModel, min_depth_m: float, min_size
                max_rois: int) -> list[Box]:  # fmt: skip
     """Boxes (frame pixels) around the connected parts of the band that lie min_depth_m below the road."""
     d = np.where(patch.valid, patch.depth, 0.0).astype(np.float32)
-    d = cv2.GaussianBlur(d, (5, 5), 1.0)
+    d = np.asarray(cv2.GaussianBlur(d, (5, 5), 1.0), dtype=np.float32)
     mask = (d > min_depth_m).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    mask = np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)), dtype=np.uint8)
     n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     found: list[tuple[float, Box]] = []
     uu, vv = patch.pixel_coords()

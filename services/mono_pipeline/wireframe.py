@@ -61,7 +61,7 @@ class Wireframe:
 
 def _offsets(delta: float) -> list[tuple[int, int]]:
     """Half of the integer offsets (dy, dx) with 0 < |o| < delta (the other half is their negation)."""
-    r = int(math.ceil(delta))
+    r = math.ceil(delta)
     out = []
     for dy in range(0, r + 1):
         for dx in range(-r, r + 1):

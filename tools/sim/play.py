@@ -139,7 +139,7 @@ def play(cfg: Config, drive: Path, rate: float = 1.0, camera: bool = True, ready
         cmd = [sys.executable, "-m", "edge", "driver", "camera", "--name", name, "--epoch-ns", str(int(wall0 * 1e9))]
         if config_path:
             cmd += ["--config", config_path]
-        cam_proc = subprocess.Popen(cmd)
+        cam_proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)  # stdout is data
     if ready_file:
         Path(ready_file).touch()
     log.info("playing %s (%.1f s at rate %g), device times rebased by %+.3f s", drive, manifest["duration_s"],

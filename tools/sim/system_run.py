@@ -1,0 +1,193 @@
+"""Run the whole system on one rendered drive: every driver and service as its own process, `sim play` as
+the clock, the tracker writing a fresh queue; then read what each pipeline found.
+
+Used by `pothole demo` and `pothole eval --drives`. A run gets its own copy of the vehicle config moved to free
+loopback ports and to its own folder, so runs never collide with each other or with a vehicle's processes.
+Found potholes: `both` is the real tracker's queue; `fusion` and `mono` come from replaying what the tracker
+received (fixes, speeds, observations, recorded on the bus during the drive) through the same tracker engine
+with one pipeline's observations only.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import signal
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from edge import keys
+from edge.bus import Bus
+from edge.config import Config, load_config, shipped_config_path
+from tools.sim import bus_record
+from tools.sim.found import found_from_queue, track_offline
+
+log = logging.getLogger("tools.sim.system_run")
+
+PIPELINES = ("fusion", "mono", "both")
+START_TIMEOUT_S = 30.0
+SETTLE_S = 1.5
+
+
+def module_exists(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def isolated_config(base: str | None, folder: Path) -> Path:
+    """A copy of the vehicle config on free loopback ports, with its run folder and queue in ``folder``."""
+    raw = tomllib.loads(Path(base or shipped_config_path()).read_text(encoding="utf-8"))
+    folder.mkdir(parents=True, exist_ok=True)
+    for proc in raw["bus"]["endpoints"]:
+        raw["bus"]["endpoints"][proc] = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    for lidar in raw.get("lidar", {}).values():
+        lidar["host"] = "127.0.0.1"
+        lidar["data_port"] = _free_port(socket.SOCK_DGRAM)
+        lidar["position_port"] = _free_port(socket.SOCK_DGRAM)
+    run = folder / "run"
+    run.mkdir(exist_ok=True)
+    for cam in raw.get("camera", {}).values():
+        cam["source"] = str(run / "camera.avi")
+    for g in raw.get("gnss", {}).values():
+        g["port"] = str(run / "gps")
+    for c in raw.get("can", {}).values():
+        if c.get("interface") == "slcan":
+            c["channel"] = str(run / "can")
+    raw.setdefault("sim", {})["run_dir"] = str(run)
+    raw["queue"]["path"] = str(folder / "queue.sqlite")
+    path = folder / "vehicle.toml"
+    path.write_text(tomli_w.dumps(raw), encoding="utf-8")
+    load_config(path)
+    return path
+
+
+@dataclass
+class Started:
+    name: str
+    popen: subprocess.Popen[bytes]
+
+
+@dataclass
+class RunResult:
+    folder: Path
+    queue: Path
+    found: dict[str, list[dict[str, Any]] | None]
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _processes(cfg: Config) -> list[tuple[str, list[str]]]:
+    """(process name, pothole argv) for everything this checkout can run for this vehicle, in start order."""
+    out: list[tuple[str, list[str]]] = []
+    for kind, table, module in (("velodyne", cfg.lidar, "drivers.velodyne"), ("gps", cfg.gnss, "drivers.gps"),
+                                ("can", cfg.can, "drivers.can")):  # fmt: skip
+        if module_exists(module):
+            out += [(f"driver-{kind}-{n}", ["driver", kind, "--name", n]) for n in table]
+    for service, enabled in (("detector", cfg.detector.enabled), ("fusion", cfg.fusion.enabled),
+                             ("mono", cfg.mono.enabled)):  # fmt: skip
+        if enabled and module_exists(f"services.{service}"):
+            out.append((f"service-{service}", ["service", service]))
+    if module_exists("services.tracker"):
+        out.append(("service-tracker", ["service", "tracker"]))
+    return out
+
+
+def _stop(procs: list[Started], grace_s: float = 8.0) -> dict[str, int]:
+    for p in procs:
+        if p.popen.poll() is None:
+            p.popen.send_signal(signal.SIGTERM)
+    codes: dict[str, int] = {}
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            codes[p.name] = p.popen.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop: killing", p.name)
+            p.popen.kill()
+            codes[p.name] = p.popen.wait(5)
+    return codes
+
+
+def run_system(drive: Path, folder: Path, base_config: str | None, rate: float = 1.0) -> RunResult:
+    """Play ``drive`` through the whole system; results and logs in ``folder`` (emptied of an old queue)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in ("queue.sqlite", "queue.sqlite-wal", "queue.sqlite-shm"):
+        (folder / old).unlink(missing_ok=True)
+    config = isolated_config(base_config, folder)
+    cfg = load_config(config)
+    logs = folder / "logs"
+    logs.mkdir(exist_ok=True)
+    queue = folder / "queue.sqlite"
+    procs: list[Started] = []
+    info: dict[str, Any] = {}
+    with Bus(cfg, None) as bus:
+        recorder = bus_record.BusRecorder(bus)
+        try:
+            for name, argv in _processes(cfg):
+                f = (logs / f"{name}.log").open("wb")
+                cmd = [sys.executable, "-m", "edge", *argv, "--config", str(config)]
+                procs.append(Started(name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                                            stderr=f)))  # fmt: skip
+                f.close()
+            want = {keys.liveliness(cfg.vehicle.id, p.name) for p in procs}
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while want - set(bus.alive(keys.all_liveliness(cfg.vehicle.id), timeout=0.5)):
+                if time.monotonic() > deadline or any(p.popen.poll() is not None for p in procs):
+                    dead = [p.name for p in procs if p.popen.poll() is not None]
+                    raise RuntimeError(f"processes did not come up (exited: {dead}); logs in {logs}")
+                time.sleep(0.2)
+            time.sleep(SETTLE_S)  # drivers open their devices once their sessions are up
+            t0 = time.monotonic()
+            with (logs / "sim-play.log").open("wb") as f:
+                cmd = [sys.executable, "-m", "edge", "sim", "play", str(drive), "--rate", str(rate)]
+                play = subprocess.run([*cmd, "--config", str(config)], stdin=subprocess.DEVNULL,
+                                      stdout=subprocess.PIPE, stderr=f, timeout=900)  # fmt: skip
+            info["play_rc"] = play.returncode
+            info["play_s"] = round(time.monotonic() - t0, 2)
+            try:
+                info["sent"] = json.loads(play.stdout.decode().strip().splitlines()[-1])["sent"]
+            except (IndexError, json.JSONDecodeError, KeyError):
+                info["sent"] = None
+            time.sleep(SETTLE_S)  # the last sweeps and frames through the services
+        finally:
+            drivers = [p for p in procs if p.name.startswith("driver-")]
+            services = [p for p in procs if p.name.startswith("service-") and p.name != "service-tracker"]
+            tracker = [p for p in procs if p.name == "service-tracker"]
+            codes = _stop(drivers)
+            codes.update(_stop(services))  # services publish their final observations as they stop
+            time.sleep(0.5)
+            codes.update(_stop(tracker))  # the tracker makes every open track final and writes it
+            info["exit_codes"] = codes
+        messages = recorder.stop()
+    bus_record.save(messages, folder / "bus.rec")
+    info["processes"] = [p.name for p in procs]
+    info["recorded"] = {t: sum(1 for m in messages if type(m).__name__ == t)
+                        for t in ("GnssFix", "VehicleSpeed", "Observation")}  # fmt: skip
+    found: dict[str, list[dict[str, Any]] | None] = {}
+    observed = {m.pipeline for m in messages if type(m).__name__ == "Observation"}  # type: ignore[attr-defined]
+    for pipeline in ("fusion", "mono"):
+        running = f"service-{pipeline}" in info["processes"]
+        found[pipeline] = track_offline(cfg, messages, {pipeline}) if running else None
+        if running and pipeline not in observed:
+            log.warning("the %s service ran but published no observation", pipeline)
+    found["both"] = found_from_queue(queue) if queue.exists() else None
+    for name, items in found.items():
+        if items is not None:
+            (folder / f"found-{name}.json").write_text(json.dumps(items, indent=1))
+    return RunResult(folder, queue, found, info)
