@@ -35,7 +35,8 @@ log = logging.getLogger("tools.eval_fusion")
 
 
 def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, config: str | None = None,
-              drop_packets: float = 0.0, speed_dropout: tuple[float, float] | None = None) -> dict[str, Any]:  # fmt: skip
+              drop_packets: float = 0.0,
+              speed_dropout: tuple[float, float] | None = None) -> dict[str, Any]:  # fmt: skip
     """One drive through the pipeline; returns the truth, the found list and timings."""
     cfg = load_config(config or str(SIM_VEHICLE))
     sc = random_scenario(potholes, seed, speed, length_m=length_m)
@@ -45,10 +46,8 @@ def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, co
     found: list[dict[str, Any]] = []
     provisional = 0
     times: list[float] = []
-    t_sim = 0.0
     t0 = time.perf_counter()
     for step in drive.steps():
-        t_sim += 0.0
         for s in step.speeds:
             t = (s.stamp_ns - drive.start_ns) / 1e9
             if speed_dropout is not None and speed_dropout[0] <= t < speed_dropout[1]:
@@ -98,7 +97,8 @@ def drop_scan_packets(scan: Any, fraction: float, rng: np.random.Generator) -> A
     keep = ~lost[blk]
     return msgspec.structs.replace(
         scan, xyz=Array.from_numpy(xyz[keep]), t_offset_s=Array.from_numpy(scan.t_offset_s.to_numpy()[keep]),
-        ring=Array.from_numpy(scan.ring.to_numpy()[keep]), intensity=Array.from_numpy(scan.intensity.to_numpy()[keep]),
+        ring=Array.from_numpy(scan.ring.to_numpy()[keep]),
+        intensity=Array.from_numpy(scan.intensity.to_numpy()[keep]),
         return_type=Array.from_numpy(scan.return_type.to_numpy()[keep]), gaps=int(lost.sum()))  # fmt: skip
 
 
@@ -125,9 +125,20 @@ def figures(results: list[dict[str, Any]]) -> dict[str, Any]:
     g = matcher.summarise(gm)
     # in the goal subset a found small pothole is "unmatched" only because its truth was left out: precision of
     # the goal class is judged on the full truth (above), recall and errors here
-    out["goal"] = {k: g[k] for k in ("recall", "recall_ci", "matched", "truth", "depth_err_mm_mean",
-                                      "depth_err_pct_mean", "area_err_pct_mean", "volume_err_pct_mean",
-                                      "severity_fhwa_agreement", "position_err_m_mean", "iou_mean") if k in g}  # fmt: skip
+    keys = (
+        "recall",
+        "recall_ci",
+        "matched",
+        "truth",
+        "depth_err_mm_mean",
+        "depth_err_pct_mean",
+        "area_err_pct_mean",
+        "volume_err_pct_mean",
+        "severity_fhwa_agreement",
+        "position_err_m_mean",
+        "iou_mean",
+    )
+    out["goal"] = {k: g[k] for k in keys if k in g}
     sweep = np.concatenate([np.asarray(r["sweep_s"]) for r in results]) if results else np.zeros(0)
     out["sweep_ms_median"] = round(float(np.median(sweep)) * 1e3, 2) if sweep.size else None
     out["sweep_ms_p95"] = round(float(np.percentile(sweep, 95)) * 1e3, 2) if sweep.size else None

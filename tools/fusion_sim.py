@@ -102,7 +102,7 @@ class SimDrive:
     def steps(self, max_sweeps: int | None = None) -> Iterator[SimStep]:
         """Every full rotation of the drive, in order, with the speed samples and fixes up to its end."""
         m = self.sim.model
-        per_rot = int(round(1e6 / ROTATION_HZ / m.sequence_us))
+        per_rot = round(1e6 / ROTATION_HZ / m.sequence_us)
         per_rot -= per_rot % self.sim.per_packet
         asm = ScanAssembler(m.name, self.lidar_cfg.cut_angle_deg, self.lidar_cfg.min_range_m,
                             self.lidar_cfg.max_range_m)  # fmt: skip

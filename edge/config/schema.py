@@ -193,13 +193,15 @@ class MonoConfig(Section):
     flow_patch_px: int = 4  # cv2.DISOpticalFlow patch size and stride on the ROI
     flow_stride_px: int = 2
     # candidates without detector boxes: motion depth on the near road band, coarse
-    candidate_near_m: float = 4.5  # the band, metres ahead of the rear axle
-    candidate_far_m: float = 9.0
+    candidate_near_m: float = 5.0  # the band, metres ahead of the rear axle
+    candidate_far_m: float = 12.0
     candidate_half_width_m: float = 3.0
     candidate_scale: float = 0.5
-    candidate_min_depth_m: float = 0.02
+    candidate_min_depth_m: float = 0.015  # accumulated mean depth of a candidate
     candidate_min_size_m: float = 0.15
-    candidate_every_k: int = 1
+    candidate_every_k: int = 1  # band search on every k-th processed frame (tracks are measured on every one)
+    candidate_min_z: float = 3.5  # accumulated depth over its standard error
+    candidate_paint_dn: float = 25.0  # white top-hat (grey levels) above which a pixel is paint, not evidence
     max_rois: int = 3
     min_depth_m: float = 0.012  # a region shallower than this is not reported
     # tracks across frames (one pothole, one track_id)

@@ -35,7 +35,7 @@ def road_surface(mean: np.ndarray, count: np.ndarray, step: float,
                  cfg: BackgroundConfig | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """(road height under every cell (NaN where unsupported), the final inlier mask)."""
     c = cfg or BackgroundConfig()
-    k = max(3, int(round(c.box_m / step)) | 1)
+    k = max(3, round(c.box_m / step) | 1)
     m, n = mean.shape
     obs = (count > 0) & np.isfinite(mean)
     z = np.where(obs, mean, 0.0)

@@ -59,9 +59,9 @@ class Odometry:
 
     def _append(self, t_ns: int, v: float, w: float) -> None:
         if not self._t:
-            for d, val in ((self._t, t_ns), (self._x, 0.0), (self._y, 0.0), (self._yaw, 0.0), (self._v, v),
-                           (self._w, w)):  # fmt: skip
-                d.append(val)  # type: ignore[attr-defined]
+            self._t.append(t_ns)
+            for d, val in ((self._x, 0.0), (self._y, 0.0), (self._yaw, 0.0), (self._v, v), (self._w, w)):
+                d.append(val)
             self._arrays = None
             return
         dt = (t_ns - self._t[-1]) * NS
@@ -77,7 +77,8 @@ class Odometry:
         self._w.append(w)
         self.distance_m += abs(vm * dt)
         while len(self._t) > 2 and t_ns - self._t[0] > self.history_ns:
-            for d in (self._t, self._x, self._y, self._yaw, self._v, self._w):
+            self._t.popleft()
+            for d in (self._x, self._y, self._yaw, self._v, self._w):
                 d.popleft()
         self._arrays = None
 

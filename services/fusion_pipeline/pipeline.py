@@ -18,6 +18,7 @@ from edge.config.schema import Config
 from edge.frames import extrinsic_rt
 from edge.messages import CameraFrame, Clock, DetectionBoxes, GnssFix, LidarScan, Observation, VehicleSpeed
 from services.fusion_pipeline import observation
+from services.fusion_pipeline.boxes import CameraView
 from services.fusion_pipeline.deskew import Crop, deskew
 from services.fusion_pipeline.detect import Candidate, Candidates, DetectConfig, Detection, detect
 from services.fusion_pipeline.egomotion import Odometry, compose, inverse
@@ -37,11 +38,13 @@ class PipelineConfig:
     final_x_m: float = 1.5
     provisional_x_m: float = 10.0
     stride_m: float = 2.0
-    window_back_m: float = 3.0  # window around a band line: this far behind it ...
+    window_back_m: float = 1.5  # window around the band: this far behind its back edge ...
     window_ahead_m: float = 3.2  # ... and this far ahead
-    half_width_m: float = 3.6
+    half_width_m: float = 3.6  # the window each side of the vehicle
+    accept_half_width_m: float = 2.9  # a pothole's centre this far each side at most (the lane and its edges)
     max_residual_m: float = 0.25  # points farther than this from the sweep's ground plane are not road
     provisional: bool = True
+    warmup_m: float = 15.0  # no detection before the vehicle has driven this far (the map starts empty)
 
     @classmethod
     def from_config(cls, cfg: Config) -> PipelineConfig:
@@ -98,14 +101,18 @@ class FusionPipeline:
         self.last_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_t_ref_ns: int = 0
         self.lidar_clock: Clock | None = None
-        self.camera = None  # services.fusion_pipeline.boxes.CameraView when a camera is configured
+        self.camera: CameraView | None = None  # set when a camera is configured
 
     @classmethod
     def from_config(cls, cfg: Config, lidar: str | None = None) -> FusionPipeline:
         name = lidar or cfg.fusion.lidar
         if name not in cfg.lidar:
             raise ValueError(f"[fusion].lidar = {name!r} names no [lidar.{name}] section")
-        return cls(PipelineConfig.from_config(cfg), extrinsic_rt(cfg.lidar[name].extrinsic))
+        pipe = cls(PipelineConfig.from_config(cfg), extrinsic_rt(cfg.lidar[name].extrinsic))
+        cam = cfg.camera.get(cfg.fusion.camera)
+        if cam is not None:
+            pipe.camera = CameraView(cam, cfg.fusion.frame_buffer_s)
+        return pipe
 
     # -- inputs --------------------------------------------------------------------------------------------
     def on_speed(self, msg: VehicleSpeed) -> bool:
@@ -151,8 +158,9 @@ class FusionPipeline:
             # a LiDAR clock off from the speed's (no PPS, a device clock): place the sweep at the newest speed
             self.counters.clock_mismatch += 1
             self._error("clock_mismatch", f"scan stamp {(stamp - last) / 1e9:+.1f} s from the speed's clock "
-                        f"(LiDAR clock {msg.clock}); sweep placed at the newest speed sample")  # fmt: skip
-            stamp = last
+                        f"(LiDAR clock {msg.clock}); the sweep's end placed at the newest speed sample")  # fmt: skip
+            span_ns = round(float(toff.max()) * 1e9) if toff.size else 0
+            stamp = last - span_ns  # the sweep is complete when it arrives: its newest point ~ the newest speed
         self.counters.sweeps += 1
         self.counters.points_in += int(xyz.shape[0])
         sw = deskew(xyz, toff, stamp, self.r_ext, self.t_ext, self.odo, self.cfg.crop)
@@ -183,9 +191,12 @@ class FusionPipeline:
         for name, band in self.bands.items():
             if name == "provisional" and not self.cfg.provisional:
                 continue
-            if self.odo.distance_m - band.last_distance >= self.cfg.stride_m:
+            if self.odo.distance_m < self.cfg.warmup_m:
+                continue  # the band has not been seen from afar yet (the map starts empty)
+            travelled = self.odo.distance_m - band.last_distance
+            if travelled >= self.cfg.stride_m:
                 band.last_distance = self.odo.distance_m
-                out.extend(self._run_band(name, band, msg.clock, mono_ns))
+                out.extend(self._run_band(name, band, min(travelled, 2 * self.cfg.stride_m), msg.clock, mono_ns))
         return out
 
     # -- detection -------------------------------------------------------------------------------------------
@@ -198,22 +209,22 @@ class FusionPipeline:
         ix1, iy1 = self.map.cell_of(float(ox.max()), float(oy.max()))
         return ix0, iy0, ix1 - ix0 + 1, iy1 - iy0 + 1
 
-    def _run_band(self, name: str, band: BandState, clock: Clock, mono_ns: int) -> list[Observation]:
+    def _run_band(self, name: str, band: BandState, travelled: float, clock: Clock,
+                  mono_ns: int) -> list[Observation]:  # fmt: skip
         c = self.cfg
-        ix0, iy0, nx, ny = self._window_cells(band.line_m - c.window_back_m, band.line_m + c.window_ahead_m)
+        lo = band.line_m - travelled - 0.5  # centroids that crossed the line since the previous run (and slack)
+        ix0, iy0, nx, ny = self._window_cells(lo - c.window_back_m, band.line_m + c.window_ahead_m)
         win = self.map.window(ix0, iy0, nx, ny)
         acc, rej = detect(win, c.detect)
         for r in rej:
             key = r.reason.split(" ")[0]
             self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
         out: list[Observation] = []
-        # the band: centroids that crossed the line since the previous run (plus slack), not handled before
-        lo = band.line_m - c.stride_m - 1.0
         for d in acc:
             vx, vy = inverse(self.last_pose, np.array([d.x]), np.array([d.y]))
-            if not (lo <= float(vx[0]) < band.line_m and abs(float(vy[0])) <= c.half_width_m) or d.touches_edge:
+            if not (lo <= float(vx[0]) < band.line_m and abs(float(vy[0])) <= c.accept_half_width_m) or d.touches_edge:
                 continue
-            if any(math.hypot(d.x - x, d.y - y) < 0.4 for x, y in band.done):
+            if any(math.hypot(d.x - x, d.y - y) < 0.8 for x, y in band.done):
                 continue
             band.done.append((d.x, d.y))
             if len(band.done) > 200:

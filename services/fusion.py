@@ -1,0 +1,139 @@
+"""`pothole service fusion`: scans, frames, boxes, speed and fixes in; pothole observations (metric) out.
+
+A thin loop around services/fusion_pipeline/pipeline.py: speed and fixes are drained before each scan (so the
+sweep is deskewed with the newest odometry), frames and boxes are handed to the camera side when a camera is
+configured, every scan is processed in order (a FIFO, not latest-wins: the map needs every sweep). At start-up
+the LiDAR mount is checked against the road (the mean ground fit of the first sweeps): a mismatch with the
+config is a health warning. Health says which clock the LiDAR stamps came from and where odometry comes from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+
+from edge import keys
+from edge.config import Config
+from edge.messages import CameraFrame, DetectionBoxes, GnssFix, LidarScan, Observation, VehicleSpeed
+from edge.runtime import Process, run_process
+from services.fusion_pipeline.ground import GroundFit
+from services.fusion_pipeline.pipeline import FusionPipeline
+
+log = logging.getLogger("services.fusion")
+
+PROCESS = "service-fusion"
+SCAN_WAIT_S = 0.05
+MOUNT_CHECK_SWEEPS = 30
+STATUS_PERIOD_S = 1.0
+
+
+def mount_mismatch(fits: list[GroundFit], tol_m: float, tol_deg: float) -> str:
+    """ "" when the road lies where the LiDAR's extrinsic says, else what is off (from the mean ground fit)."""
+    if not fits:
+        return ""
+    c = sum(f.c for f in fits) / len(fits)
+    pitch = math.degrees(sum(f.pitch_rad for f in fits) / len(fits))
+    roll = math.degrees(sum(f.roll_rad for f in fits) / len(fits))
+    off = []
+    if abs(c) > tol_m:
+        off.append(f"road {c * 100:+.1f} cm from z = 0")
+    if abs(pitch) > tol_deg:
+        off.append(f"pitch {pitch:+.2f} deg")
+    if abs(roll) > tol_deg:
+        off.append(f"roll {roll:+.2f} deg")
+    return ", ".join(off)
+
+
+def _worker(proc: Process, cfg: Config) -> None:
+    bus = proc.require_bus()
+    v = cfg.vehicle.id
+    f = cfg.fusion
+    pipe = FusionPipeline.from_config(cfg)
+    pub = bus.publisher(keys.observation(v, "fusion"), Observation)
+    scan_sub = bus.subscribe(keys.lidar_scan(v, f.lidar), LidarScan, depth=20)
+    speed_subs = [bus.subscribe(keys.vehicle_speed(v, c), VehicleSpeed) for c in cfg.can]
+    fix_subs = [bus.subscribe(keys.gnss_fix(v, g), GnssFix) for g in cfg.gnss]
+    frame_sub = bus.subscribe(keys.camera_frame(v, f.camera), CameraFrame, latest=True, depth=4) \
+        if pipe.camera is not None else None  # fmt: skip
+    box_sub = bus.subscribe(keys.detector_boxes(v, f.camera), DetectionBoxes) \
+        if pipe.camera is not None and cfg.detector.enabled else None  # fmt: skip
+    proc.health.set_device("n/a")
+    proc.health.set_state("starting", "waiting for speed and scans")
+    log.info("fusion lidar=%s camera=%s can=%s gnss=%s detector=%s", f.lidar, f.camera if pipe.camera else None,
+             list(cfg.can), list(cfg.gnss), box_sub is not None)  # fmt: skip
+    mount_checked = False
+    last_status = 0.0
+    last_frame_mono = 0.0
+    while proc.running:
+        proc.progress()
+        for ss in speed_subs:
+            for r in ss.drain():
+                proc.health.input("speed")
+                pipe.on_speed(r.msg)
+        for fs in fix_subs:
+            for rf in fs.drain():
+                proc.health.input("fix")
+                pipe.on_fix(rf.msg)
+        if frame_sub is not None:
+            for rc in frame_sub.drain():
+                proc.health.input("frame")
+                last_frame_mono = time.monotonic()
+                pipe.on_frame(rc.msg)
+        if box_sub is not None:
+            for rb in box_sub.drain():
+                proc.health.input("boxes")
+                for o in pipe.on_boxes(rb.msg, time.monotonic_ns()):
+                    pub.put(o)
+                    proc.health.output("observation")
+        rs = scan_sub.recv(timeout=SCAN_WAIT_S)
+        if rs is not None:
+            proc.health.input("scan")
+            for o in pipe.on_scan(rs.msg, time.monotonic_ns()):
+                pub.put(o)
+                proc.health.output("observation")
+                log.info("observation %s id=%d x=%.2f y=%.2f depth=%.1fmm area=%.3fm2 coverage=%.2f conf=%.2f",
+                         o.status, o.track_id, o.position_m[0], o.position_m[1], (o.depth_max_m or 0) * 1000,
+                         o.area_m2 or 0, o.coverage, o.confidence)  # fmt: skip
+        for kind, msg in pipe.errors:
+            proc.health.error(kind, msg)
+            log.warning("%s: %s", kind, msg)
+        pipe.errors.clear()
+        if not mount_checked and len(pipe.ground_history) >= MOUNT_CHECK_SWEEPS:
+            mount_checked = True
+            off = mount_mismatch(pipe.ground_history[:MOUNT_CHECK_SWEEPS], f.ground_tolerance_m,
+                                 f.ground_tolerance_deg)  # fmt: skip
+            if off:
+                proc.health.error("mount_mismatch", f"[lidar.{f.lidar}].extrinsic disagrees with the road: {off}"
+                                  " (run `pothole calibrate lidar-ground`)")  # fmt: skip
+                log.warning("LiDAR mount disagrees with the road: %s", off)
+        now = time.monotonic()
+        if now - last_status >= STATUS_PERIOD_S:
+            last_status = now
+            _status(proc, pipe, mount_checked, now - last_frame_mono if frame_sub is not None else None)
+
+
+def _status(proc: Process, pipe: FusionPipeline, mount_checked: bool, frame_age_s: float | None) -> None:
+    c = pipe.counters
+    notes = []
+    clock = pipe.lidar_clock
+    if clock in ("host", "device"):
+        notes.append(f"LiDAR clock {clock} (no PPS: host receipt time)")
+    if pipe.odo.source == "gnss":
+        notes.append("odometry from GNSS speed/course (no CAN speed)")
+    if frame_age_s is not None and frame_age_s > 2.0:
+        notes.append("no camera frames (observations without evidence)")
+    degraded = bool(notes) or c.clock_mismatch > 0
+    text = (f"sweeps={c.sweeps} mapped={c.points_mapped} provisional={c.provisional} final={c.final} "
+            f"odometry={pipe.odo.source} lidar_clock={clock} tiles={len(pipe.map.tiles)}")  # fmt: skip
+    if notes:
+        text += "; " + "; ".join(notes)
+    if not pipe.odo.ready or c.sweeps == 0:
+        proc.health.set_state("starting", text)
+    else:
+        proc.health.set_state("degraded" if degraded else "ok", text)
+
+
+def run(cfg: Config, args: argparse.Namespace) -> int:
+    return run_process(PROCESS, cfg, lambda proc: _worker(proc, cfg), log_level=getattr(args, "log_level", "INFO"))
