@@ -178,14 +178,25 @@ def test_sim_play_emits_udp_nmea_and_slcan(tmp_path: Path) -> None:
         assert not os.path.exists(cfg.gnss["main"].port)
 
 
+CONTRACT_KEYS = {
+    "recall", "precision", "recall_ci", "precision_ci", "depth_err_mm_mean", "depth_err_pct_mean",
+    "area_err_pct_mean", "volume_err_pct_mean", "severity_fhwa_agreement", "position_err_m_mean", "duplicates",
+    "matched", "truth", "found", "false_positives",
+}
+
+
 def test_eval_drives_prints_the_contract_keys(tmp_path: Path) -> None:
     cfgpath = make_config(tmp_path)
     out = subprocess.run([sys.executable, "-m", "edge", "eval", "--drives", "1", "--speeds", "30", "--potholes", "2",
-                          "--json", "--work", str(tmp_path / "work"), "--config", str(cfgpath)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=170)  # fmt: skip
+                          "--pipeline", "fusion", "--json", "--work", str(tmp_path / "work"), "--config", str(cfgpath)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=400)  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout)
-    assert set(res["pipelines"]) == {"fusion", "mono"}
-    assert res["drives"][0]["play_rc"] == 0 and res["drives"][0]["sent"]["udp"] > 100
-    for v in res["pipelines"].values():
-        assert v is None  # the fusion/mono services do not exist yet
+    assert set(res["pipelines"]) == {"fusion"}
+    drive = res["drives"][0]
+    assert drive["play_rc"] == 0 and drive["sent"]["udp"] > 100
+    assert "service-fusion" in drive["processes"] and "service-tracker" in drive["processes"]
+    fig = res["pipelines"]["fusion"]
+    assert fig is not None and CONTRACT_KEYS <= set(fig)
+    assert fig["truth"] == 2
+    assert 0.0 <= fig["recall"] <= 1.0 and fig["found"] == drive["fusion_found"]

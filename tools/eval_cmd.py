@@ -13,8 +13,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 from typing import Any
+
+from edge.logs import setup_logging
 
 log = logging.getLogger("tools.eval")
 
@@ -26,7 +27,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speeds", default="30,40,50", help="comma list of speeds, mph")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--potholes", type=int, default=12, help="potholes per random drive")
-    parser.add_argument("--pipeline", choices=("fusion", "mono", "both"), default="both")
+    parser.add_argument("--pipeline", choices=("fusion", "mono", "both"), default=None,
+                        help="score one pipeline (default: all three from one play per drive)")
     parser.add_argument("--rate", type=float, default=1.0, help="sim play rate")
     parser.add_argument("--work", default=None, help="folder for rendered drives (cached by their inputs)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -41,8 +43,7 @@ def _print(obj: dict[str, Any], as_json: bool) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO), stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s %(message)s")  # fmt: skip
+    setup_logging("eval", str(args.log_level))
     from tools.sim import matcher, truth
 
     if args.truth or args.found:

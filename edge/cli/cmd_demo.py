@@ -1,50 +1,65 @@
-"""`pothole demo`: the main job on the built-in simulated vehicle.
+"""`pothole demo`: the main job on the built-in simulated vehicle, end to end.
 
-Until the virtual vehicle (tools/sim) exists, the demo starts the drivers that are built, as separate
-processes, shows their live health and message rates, and says what is missing.
+Renders the default drive (cached by its inputs), starts every driver and service as its own process,
+plays the drive through the real interfaces, waits for it to end, and prints the potholes found beside the
+truth. Writes DIR/queue.sqlite, DIR/truth.json and DIR/report.json, and says how to sync.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import logging
+import shutil
 import sys
 import time
-from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
-from edge.bus import Bus
-from edge.cli.cmd_health import format_table, gather
 from edge.cli.common import CliError, config_from, fail, tool_logging
-from edge.config import process_names
-from edge.launcher import Launcher
 
 log = logging.getLogger("edge.demo")
 
-_PARTS = {
-    "drivers.velodyne": "Velodyne driver",
-    "drivers.camera": "camera driver",
-    "drivers.gps": "GPS driver",
-    "drivers.can": "CAN driver",
-    "tools.sim": "virtual vehicle (sim render/play)",
-    "services.fusion": "fusion service",
-    "services.mono": "mono service",
-    "services.tracker": "tracker and queue",
-}
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "tools" / "sim" / "scenarios" / "default.toml"
+SENSORS = ("truth", "gnss", "can", "lidar", "camera")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="demo-out", help="output folder (logs, report.json)")
-    parser.add_argument("--seconds", type=float, default=4.0, help="how long to watch the processes")
+    parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: the 300 m road)")
+    parser.add_argument("--speed-mph", type=float, default=None, help="drive at this constant speed instead")
+    parser.add_argument("--pipeline", choices=["fusion", "mono", "both"], default="both",
+                        help="whose potholes the table shows (both: the tracker's records)")  # fmt: skip
+    parser.add_argument("--out", default="demo-out", help="output folder")
+    parser.add_argument("--rate", type=float, default=1.0, help="play faster (>1) or slower than real time")
 
 
-def _available(module: str) -> bool:
-    try:
-        return importlib.util.find_spec(module) is not None
-    except ModuleNotFoundError:
-        return False
+def _fmt(v: float | None, scale: float = 1.0, digits: int = 0) -> str:
+    return "-" if v is None else f"{v * scale:.{digits}f}"
+
+
+def table(truth: dict[str, Any], result: Any) -> str:
+    pairs = {p.truth_id: p for p in result.pairs}
+    head = (f"{'id':<6} {'size':<7} {'depth mm':>9} {'found':>7} {'area m2':>8} {'area err':>9} "
+            f"{'vol err':>8} {'FHWA':<9} {'agrees':<6} {'pos err m':>9}")  # fmt: skip
+    lines = [head, "-" * len(head)]
+    for tp in truth["potholes"]:
+        p = pairs.get(tp["id"])
+        found_depth = None if p is None or p.depth_err_m is None else tp["depth_max_m"] + p.depth_err_m
+        lines.append(
+            f"{tp['id']:<6} {tp['size_class']:<7} {_fmt(tp['depth_max_m'], 1000):>9} "
+            f"{('missed' if p is None else _fmt(found_depth, 1000)):>7} {_fmt(tp['area_m2'], 1, 3):>8} "
+            f"{_fmt(None if p is None else p.area_err_pct, 1, 1) + ' %':>9} "
+            f"{_fmt(None if p is None else p.volume_err_pct, 1, 1) + ' %':>8} {tp['severity_fhwa']!s:<9} "
+            f"{('-' if p is None or p.severity_agrees is None else ('yes' if p.severity_agrees else 'no')):<6} "
+            f"{_fmt(None if p is None else p.position_err_m, 1, 2):>9}"
+        )
+    kinds = ", ".join(f"{k} {v}" for k, v in result.false_positives_by_kind.items())
+    lines.append(
+        f"found {result.found}, matched {len(result.pairs)} of {result.truth}, duplicates {result.duplicates}, "
+        f"false positives {result.false_positives}" + (f" ({kinds})" if kinds else "")
+    )
+    return "\n".join(lines) + "\n"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,30 +68,59 @@ def run(args: argparse.Namespace) -> int:
         cfg = config_from(args)
     except CliError as exc:
         return fail(str(exc))
+    from tools.sim import matcher, scenario, truth
+    from tools.sim.drive_cache import rendered_drive
+    from tools.sim.system_run import run_system
+
+    try:
+        sc = scenario.load(args.scenario)
+    except (OSError, ValueError) as exc:
+        return fail(f"scenario {args.scenario}: {exc}")
+    if args.speed_mph is not None:
+        sc = replace(sc, vehicle=replace(sc.vehicle, speed_mph=args.speed_mph, segments=()))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.sim is not None:
-        Path(cfg.sim.run_dir).mkdir(parents=True, exist_ok=True)
-    built = {m: _available(m) for m in _PARTS}
-    drivers: list[tuple[str, Mapping[str, object], str]] = [
-        ("velodyne", cfg.lidar, "drivers.velodyne"),
-        ("camera", cfg.camera, "drivers.camera"),
-        ("gps", cfg.gnss, "drivers.gps"),
-        ("can", cfg.can, "drivers.can"),
-    ]
-    with Launcher(out / "logs", args.config) as launcher, Bus(cfg, None) as bus:
-        for kind, sensors, module in drivers:
-            if built[module]:
-                for name in sensors:
-                    launcher.start(f"driver-{kind}-{name}", "driver", kind, "--name", name)
-        time.sleep(max(0.0, args.seconds - 1.5))
-        rows = gather(bus, process_names(cfg), 1.5)
-    sys.stdout.write(format_table(rows))
-    missing = [label for m, label in _PARTS.items() if not built[m]]
-    if missing:
-        sys.stdout.write("\nnot built yet: " + ", ".join(missing) + "\n")
-        sys.stdout.write("the potholes-against-truth table needs the virtual vehicle and the services\n")
-    report = {"vehicle": cfg.vehicle.id, "health": rows, "missing": missing}
+    t0 = time.monotonic()
+    drive, cached = rendered_drive(sc, cfg, SENSORS)
+    render_s = time.monotonic() - t0
+    log.info("drive %s (%s in %.1f s)", drive, "cached" if cached else "rendered", render_s)
+    t0 = time.monotonic()
+    result = run_system(drive, out / "run", args.config, rate=args.rate)
+    run_s = time.monotonic() - t0
+    tr = truth.read(drive / "truth.json")
+    shutil.copy(drive / "truth.json", out / "truth.json")
+    if result.queue.exists():
+        shutil.copy(result.queue, out / "queue.sqlite")
+    report: dict[str, Any] = {
+        "drive": str(drive),
+        "scenario": sc.name,
+        "speed_mph": sc.vehicle.speed_mph,
+        "render_s": round(render_s, 1),
+        "cached": cached,
+        "run_s": round(run_s, 1),
+        "run": result.info,
+        "pipelines": {},
+    }
+    shown = None
+    for name, found in result.found.items():
+        if found is None:
+            report["pipelines"][name] = None
+            continue
+        res = matcher.match(tr, found)
+        report["pipelines"][name] = matcher.summarise([res])
+        if name == args.pipeline:
+            shown = res
     (out / "report.json").write_text(json.dumps(report, indent=2))
-    log.info("report written to %s", out / "report.json")
+    out_stream = sys.stdout
+    out_stream.write(f"Pothole Edge demo: {sc.name}, {len(tr['potholes'])} potholes, "
+                     f"{sc.vehicle.speed_mph or 0:g} mph; pipeline {args.pipeline}\n\n")  # fmt: skip
+    if shown is None:
+        out_stream.write(f"no results for pipeline {args.pipeline} (its service is not built or did not run)\n")
+    else:
+        out_stream.write(table(tr, shown))
+    out_stream.write("\nper pipeline: " + ", ".join(
+        f"{k}: " + ("not run" if v is None else f"recall {v['recall']:.2f} precision {v['precision'] or 0:.2f}")
+        for k, v in report["pipelines"].items()) + "\n")  # fmt: skip
+    out_stream.write(f"\nwrote {out / 'queue.sqlite'}, {out / 'truth.json'}, {out / 'report.json'}\n")
+    out_stream.write(f"sync it: pothole sync --queue {out / 'queue.sqlite'} --to file:{out / 'potholes.gpkg'}\n")
     return 0

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from pathlib import Path
 
 from edge.config import load_config
 from edge.config.schema import Config
+from edge.logs import setup_logging
 
 log = logging.getLogger("tools.sim")
 
@@ -40,8 +40,7 @@ def _config(args: argparse.Namespace) -> Config:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO), stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s %(message)s")  # fmt: skip
+    setup_logging("sim", str(args.log_level))
     from dataclasses import replace
 
     from tools.sim.scenario import ScenarioError, load, random_scenario
