@@ -10,7 +10,7 @@ from __future__ import annotations
 from functools import cache
 from pathlib import Path
 
-from edge.bench.registry import BenchReport, constant, measure, register
+from edge.bench.registry import BenchReport, constant, measure, register, stats
 from edge.config import load_config
 from edge.config.schema import Config
 from tools.sim import can as sim_can
@@ -61,6 +61,30 @@ def bench_camera() -> BenchReport:
 
     return _report("sim.camera_frame", "render one 1280x720 frame, default scenario", 1 / cfg.camera["front"].fps,
                    one, 5)  # fmt: skip
+
+
+@register("sim.camera_drive")
+def bench_camera_drive() -> BenchReport:
+    """Frames spread over the whole default drive (potholes near and far, the speed hump filling the view,
+    the rut): the mean is what a full render costs per frame."""
+    import time
+
+    sc, cfg, surf, traj = _world()
+    cam = CameraSim(surf, traj, cfg.camera["front"], sc.seed)
+    frames = list(range(5, cam.n_frames(), 23))
+    cam.render(frames[0])
+    samples = []
+    for k in frames:
+        t0 = time.perf_counter()
+        cam.render(k)
+        samples.append(time.perf_counter() - t0)
+    st = stats(samples)
+    period = 1 / cfg.camera["front"].fps
+    mean = float(sum(samples) / len(samples))
+    return BenchReport(name="sim.camera_drive", what=f"render every 23rd frame of the default drive ({len(frames)})",
+                       measured=st, baseline_name=f"real time ({period:g} s simulated)", baseline=constant(period),
+                       figures={"mean_s": mean, "sim_s_per_wall_s": period / mean,
+                                "drive_camera_s": mean * cam.n_frames()})  # fmt: skip
 
 
 @register("sim.gnss_drive")

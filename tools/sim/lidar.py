@@ -79,8 +79,10 @@ class LidarSim:
         origin = np.stack([pose.x, pose.y, pose.z], axis=1) + r_body @ self.t_ext
         d_w = np.einsum("fij,flj->fli", r_sensor, d_s)
         o_w = np.broadcast_to(origin[:, None, :], d_w.shape)
-        near = self._features_near(pose.x.mean(), pose.y.mean())
-        rng_true = _cast(self.surface, o_w.reshape(-1, 3), d_w.reshape(-1, 3), near).reshape(a.shape)
+        xm, ym = float(pose.x.mean()), float(pose.y.mean())
+        near = self._features_near(xm, ym)
+        rng_true = _cast(self.surface, o_w.reshape(-1, 3), d_w.reshape(-1, 3), near,
+                         self.cfg.max_range_m + 0.5).reshape(a.shape)  # fmt: skip
         hit = o_w + rng_true[..., None] * d_w
         rng_m = rng_true.copy()
         flat = hit.reshape(-1, 3)
@@ -88,7 +90,9 @@ class LidarSim:
         inten = np.zeros(flat.shape[0])
         water = np.zeros(flat.shape[0], dtype=bool)
         if good.any():
-            _, i_g, w_g = self.surface.appearance(flat[good, 0], flat[good, 1])
+            sub = self.surface.around(xm, ym, self.cfg.max_range_m + 5.0)
+            st = sub.route_st(flat[good, 0], flat[good, 1], float(pose.s.mean()))
+            _, i_g, w_g = sub.appearance(flat[good, 0], flat[good, 1], st)
             inten[good] = i_g
             water[good] = w_g
         inten = inten.reshape(a.shape)
@@ -138,7 +142,7 @@ class LidarSim:
                 yield Packet(t_send, "data", p)
 
 
-def _cast(surface: Surface, o: np.ndarray, d: np.ndarray, feats: list) -> np.ndarray:
+def _cast(surface: Surface, o: np.ndarray, d: np.ndarray, feats: list, max_range: float) -> np.ndarray:
     from tools.sim.raycast import cast
 
-    return cast(surface, np.ascontiguousarray(o), np.ascontiguousarray(d), feats)
+    return cast(surface, np.ascontiguousarray(o), np.ascontiguousarray(d), feats, max_range=max_range)

@@ -32,6 +32,8 @@ BISECT_STEPS = 7
 MIN_DESCENT = 0.004  # |dz| of a unit ray below which it never meets the road
 BAND_MARGIN_M = 0.01  # above and below a feature's height range (as Surface.max_raise_m / max_depth_m)
 CIRCLE_PAD_M = 0.02
+SMOOTH_FACTOR = 3.0  # fixed-point steps where the feature's slope along the ray is below a third of its descent
+FIXED_POINT_STEPS = 5  # the error shrinks by that third (or better) each step
 
 
 class _Frame:
@@ -93,6 +95,17 @@ def _band(f: Pothole | Distractor) -> tuple[float, float, bool]:
     return max(h, 0.0) + BAND_MARGIN_M, max(-h, 0.0) + BAND_MARGIN_M, h > 0
 
 
+def max_slope(f: Pothole | Distractor) -> float:
+    """The steepest slope of a feature's surface (inf: walls), for choosing fixed-point steps over a march."""
+    if isinstance(f, Distractor):
+        h = abs(f.spec.height_m)
+        if f.spec.kind == "speed_hump":
+            return h * math.pi / f.spec.length_m
+        if f.spec.kind == "rut":
+            return max(h * math.pi / f.spec.width_m, h / 1.0)
+    return math.inf
+
+
 def _ragged(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
     """Concatenated ranges starts[i] .. starts[i] + lens[i] - 1."""
     tot = int(lens.sum())
@@ -123,9 +136,13 @@ def cast(
     features: list | None = None,
     roughness: bool = True,
     max_range: float = math.inf,
+    march_step_m: float = MARCH_STEP_M,
+    march_max: int = MARCH_MAX,
 ) -> np.ndarray:
-    """(N,) range along unit rays d from origins o (world ENU, metres), NaN for no hit (or beyond max_range)."""
-    return cast_rays(surface, o, d, features, roughness, max_range).r
+    """(N,) range along unit rays d from origins o (world ENU, metres), NaN for no hit (or beyond max_range).
+
+    march_step_m: horizontal spacing of the march samples near features, at most march_max samples a ray."""
+    return cast_rays(surface, o, d, features, roughness, max_range, march_step_m, march_max).r
 
 
 def cast_rays(
@@ -135,8 +152,11 @@ def cast_rays(
     features: list | None = None,
     roughness: bool = True,
     max_range: float = math.inf,
+    march_step_m: float = MARCH_STEP_M,
+    march_max: int = MARCH_MAX,
+    fixed_point_steps: int = FIXED_POINT_STEPS,
 ) -> CastResult:
-    """As cast, also saying which rays were marched near a feature."""
+    """As cast, also saying which rays were marched (or stepped) near a feature."""
     n = o.shape[0]
     r = np.full(n, np.nan)
     marched = np.zeros(n, dtype=bool)
@@ -149,31 +169,45 @@ def cast_rays(
     ok = np.isfinite(rb) & (rb < min(1e4, max_range + 1.0))
     feats = features if features is not None else surface.height_features
     rr = rb.copy()
-    mi, groups = _candidates(surface, fr, oo, dd, rb, desc, ok, feats)
+    mi, (lo, groups, hi, smooth) = _candidates(surface, fr, oo, dd, rb, desc, ok, feats)
     if mi.size:
-        rr[mi] = _march(surface, fr, oo, dd, mi, groups)
+        sm = np.flatnonzero(smooth)
+        mr = np.flatnonzero(~smooth)
+        if mr.size:
+            rr[mi[mr]] = _march(surface, fr, oo, dd, mi[mr], (lo[mr], _subset(groups, mr, mi.size), hi[mr]),
+                                march_step_m, march_max)  # fmt: skip
+        if sm.size:
+            rr[mi[sm]] = _fixed_point(surface, fr, oo, dd, mi[sm], rb, desc, _subset(groups, sm, mi.size),
+                                      fixed_point_steps)  # fmt: skip
+    okx = np.flatnonzero(ok)
+    in_ok = np.full(idx.size, -1, dtype=np.intp)
+    in_ok[okx] = np.arange(okx.size)
+    mk = in_ok[mi]  # the marched rays among the ok ones (every marched ray is ok)
     for _ in range(2 if roughness else 0):  # Newton steps on roughness (and the feature under the hit)
-        p = oo + rr[:, None] * dd
-        g = p[:, 2] - fr.base(p[:, 0], p[:, 1])
-        okx = np.flatnonzero(ok)
-        g[okx] -= _roughness(surface.road, p[okx, 0], p[okx, 1])
+        p = oo[okx] + rr[okx, None] * dd[okx]
+        g = p[:, 2] - fr.base(p[:, 0], p[:, 1], okx) - _roughness(surface.road, p[:, 0], p[:, 1])
         if mi.size:
-            g[mi] -= surface.feature_height(p[mi, 0], p[mi, 1], groups[1])
-        rr = rr + g / desc
+            g[mk] -= surface.feature_height(p[mk, 0], p[mk, 1], groups)
+        rr[okx] += g / desc[okx]
     r[idx] = np.where(ok & (rr <= max_range), rr, np.nan)
     marched[idx[mi]] = True
     return CastResult(r, marched)
 
 
+Bounds = tuple[np.ndarray, Groups, np.ndarray, np.ndarray]
+
+
 def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb: np.ndarray, desc: np.ndarray,
-                ok: np.ndarray, feats: list) -> tuple[np.ndarray, tuple[np.ndarray, Groups, np.ndarray]]:  # fmt: skip
-    """The rays to march (indices), their [lo, hi] march ranges and per-feature groups (march-local indices)."""
-    empty: tuple[np.ndarray, tuple[np.ndarray, Groups, np.ndarray]] = (
-        np.zeros(0, dtype=np.intp), (np.zeros(0), [], np.zeros(0)))  # fmt: skip
+                ok: np.ndarray, feats: list) -> tuple[np.ndarray, Bounds]:  # fmt: skip
+    """The rays that may meet a feature (indices), their [lo, hi] march ranges, per-feature groups (indices
+    among those rays) and whether every feature a ray passes is smooth enough for fixed-point steps there."""
+    empty: tuple[np.ndarray, Bounds] = (
+        np.zeros(0, dtype=np.intp), (np.zeros(0), [], np.zeros(0), np.zeros(0, dtype=bool)))  # fmt: skip
     oki = np.flatnonzero(ok)
     if not feats or oki.size == 0:
         return empty
     bands = [_band(f) for f in feats]
+    slopes = [max_slope(f) for f in feats]
     up_max = max(b[0] for b in bands)
     dn_max = max(b[1] for b in bands)
     ox, oy, dx, dy = oo[oki, 0], oo[oki, 1], dd[oki, 0], dd[oki, 1]
@@ -183,7 +217,7 @@ def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb
     ya, yb = oy + l_lo * dy, oy + l_hi * dy
     xmin, xmax = np.minimum(xa, xb), np.maximum(xa, xb)
     ymin, ymax = np.minimum(ya, yb), np.maximum(ya, yb)
-    pr, pf, plo, phi, praise = [], [], [], [], []
+    pr, pf, plo, phi, praise, psmooth = [], [], [], [], [], []
     for fi, f in enumerate(feats):
         rad = f.bound_m + CIRCLE_PAD_M
         c = np.flatnonzero((xmax > f.cx - rad) & (xmin < f.cx + rad) & (ymax > f.cy - rad) & (ymin < f.cy + rad))
@@ -194,7 +228,7 @@ def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb
         qb = ex * ux + ey * uy
         disc = qb * qb - qa * (ex * ex + ey * ey - rad * rad)
         sq = np.sqrt(np.maximum(disc, 0.0))
-        up, dn, raised = bands[fi]
+        up, dn, is_raised = bands[fi]
         lo = np.maximum(rbk[c] - up / dk[c], (-qb - sq) / qa)
         hi = np.minimum(rbk[c] + dn / dk[c], (-qb + sq) / qa)
         keep = (disc > 0) & (lo < hi)
@@ -204,10 +238,11 @@ def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb
         pf.append(np.full(int(keep.sum()), fi))
         plo.append(lo[keep])
         phi.append(hi[keep])
-        praise.append(np.full(int(keep.sum()), raised))
+        praise.append(np.full(int(keep.sum()), is_raised))
+        psmooth.append(slopes[fi] * np.hypot(ux[keep], uy[keep]) * SMOOTH_FACTOR < dk[c[keep]])
     if not pr:
         return empty
-    ray, fid, lo_p, hi_p, rz_p = (np.concatenate(a) for a in (pr, pf, plo, phi, praise))
+    ray, fid, lo_p, hi_p, rz_p, sm_p = (np.concatenate(a) for a in (pr, pf, plo, phi, praise, psmooth))
     has = np.zeros(oo.shape[0], dtype=bool)
     has[ray] = True
     cand = np.flatnonzero(has)
@@ -220,10 +255,12 @@ def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb
     np.maximum.at(hi, lc, hi_p)
     raised = np.zeros(cand.size, dtype=bool)
     raised[lc[rz_p]] = True
+    smooth = np.ones(cand.size, dtype=bool)
+    smooth[lc[~sm_p]] = False
     order = np.argsort(fid, kind="stable")
     lc_sorted, fid_sorted = lc[order], fid[order]
     cuts = np.searchsorted(fid_sorted, np.arange(len(feats) + 1))
-    cgroups: Groups = [(feats[k], lc_sorted[cuts[k]:cuts[k + 1]]) for k in range(len(feats)) if cuts[k + 1] > cuts[k]]
+    cgroups: Groups = [(feats[k], lc_sorted[cuts[k] : cuts[k + 1]]) for k in range(len(feats)) if cuts[k + 1] > cuts[k]]
     # a ray whose plane hit is off every feature (and none raised) hits the plane
     rbc = rb[cand]
     pb = oo[cand] + rbc[:, None] * dd[cand]
@@ -241,15 +278,39 @@ def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb
         m = m[m >= 0]
         if m.size:
             groups.append((f, m))
-    return cand[need], (lo[need], groups, hi[need])
+    return cand[need], (lo[need], groups, hi[need], smooth[need])
+
+
+def _subset(groups: Groups, sub: np.ndarray, n: int) -> Groups:
+    """groups (indices among n rays) as indices among the rays sub (sorted)."""
+    pos = np.full(n, -1, dtype=np.intp)
+    pos[sub] = np.arange(sub.size)
+    out: Groups = []
+    for f, g in groups:
+        m = pos[g]
+        m = m[m >= 0]
+        if m.size:
+            out.append((f, m))
+    return out
+
+
+def _fixed_point(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, fi: np.ndarray, rb: np.ndarray,
+                 desc: np.ndarray, groups: Groups, steps: int) -> np.ndarray:  # fmt: skip
+    """Newton-like steps from the plane hit on a smooth feature (its slope along the ray well below the descent)."""
+    o, d, de = oo[fi], dd[fi], desc[fi]
+    r = rb[fi].copy()
+    for _ in range(steps):
+        p = o + r[:, None] * d
+        r += (p[:, 2] - fr.base(p[:, 0], p[:, 1], fi) - surface.feature_height(p[:, 0], p[:, 1], groups)) / de
+    return r
 
 
 def _march(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, mi: np.ndarray,
-           bounds: tuple[np.ndarray, Groups, np.ndarray]) -> np.ndarray:  # fmt: skip
+           bounds: tuple[np.ndarray, Groups, np.ndarray], step_m: float, k_max: int) -> np.ndarray:  # fmt: skip
     lo, groups, hi = bounds
     o, d = oo[mi], dd[mi]
     horiz = np.hypot(d[:, 0], d[:, 1])
-    k = np.clip(np.ceil((hi - lo) * horiz / MARCH_STEP_M).astype(np.intp) + 1, MARCH_MIN, MARCH_MAX)
+    k = np.clip(np.ceil((hi - lo) * horiz / step_m).astype(np.intp) + 1, MARCH_MIN, k_max)
     starts = np.cumsum(k) - k
     ray = np.repeat(np.arange(mi.size), k)
     j = np.arange(ray.size) - starts[ray]
@@ -260,7 +321,7 @@ def _march(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, mi: np.
     sgroups: Groups = [(f, _ragged(starts[g], k[g])) for f, g in groups]
     h = fr.base(px, py, mi[ray]) + surface.feature_height(px, py, sgroups)
     below = pz < h
-    first = np.minimum.reduceat(np.where(below, j, MARCH_MAX + 1), starts)
+    first = np.minimum.reduceat(np.where(below, j, k_max + 1), starts)
     first = np.maximum(np.where(first > k - 1, k - 1, first), 1)
     a = rs[starts + first - 1]
     b = rs[starts + first]

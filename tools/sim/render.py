@@ -2,20 +2,25 @@
 
 Deterministic: the same scenario, seed and vehicle config give byte-identical files. Every device time is
 the scenario's start_utc plus the drive time; `sim play` rebases them to the wall clock. drive.json says what
-was rendered (the manifest `sim play` reads).
+was rendered (the manifest `sim play` reads). With two or more CPUs the camera renders in a second process
+(spawned: it rebuilds the surface and trajectory from the scenario) while this one renders the rest; each
+sensor's output depends only on its inputs, so the files are the same either way.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import multiprocessing
+import os
 import shutil
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from edge.config.schema import Config
+from edge.config.schema import CameraConfig, Config
 from tools.sim import can as sim_can
 from tools.sim import gnss, truth
 from tools.sim.geo import Anchor
@@ -30,12 +35,49 @@ log = logging.getLogger("tools.sim.render")
 SENSORS = ("truth", "gnss", "can", "lidar", "camera")
 
 
+def _camera(sc: Scenario, cam_cfg: CameraConfig, path: Path, limit: int | None, surface: Surface | None = None,
+            traj: Trajectory | None = None) -> tuple[int, float]:  # fmt: skip
+    """Render the camera video (in the worker process: rebuilding the surface and trajectory). (frames, seconds)."""
+    import cv2
+
+    from tools.sim.camera import render_video
+
+    t0 = time.perf_counter()
+    if surface is None or traj is None:
+        cv2.setNumThreads(1)  # the other core renders the LiDAR
+        surface = Surface(sc)
+        traj = Trajectory(surface, sc.vehicle, sc.seed)
+    frames = render_video(surface, traj, cam_cfg, path, sc.seed, limit)
+    return frames, time.perf_counter() - t0
+
+
 def render(sc: Scenario, cfg: Config, out: Path, sensors: tuple[str, ...] = SENSORS,
-           camera_frames: int | None = None) -> dict[str, Any]:  # fmt: skip
-    """Render the drive into out (emptied first). Returns the manifest (also in drive.json)."""
+           camera_frames: int | None = None, parallel: bool | None = None) -> dict[str, Any]:  # fmt: skip
+    """Render the drive into out (emptied first). Returns the manifest (also in drive.json).
+
+    parallel: the camera in a second process (default: when there are two or more CPUs)."""
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
+    cam_cfg = next(iter(cfg.camera.values()), None)
+    want_camera = "camera" in sensors and cam_cfg is not None
+    if parallel is None:
+        parallel = len(os.sched_getaffinity(0)) >= 2
+    pool: ProcessPoolExecutor | None = None
+    cam_job: Future[tuple[int, float]] | None = None
+    if want_camera and parallel:
+        assert cam_cfg is not None
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        cam_job = pool.submit(_camera, sc, cam_cfg, out / "camera.avi", camera_frames)
+    try:
+        return _render(sc, cfg, out, sensors, camera_frames, cam_job)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _render(sc: Scenario, cfg: Config, out: Path, sensors: tuple[str, ...], camera_frames: int | None,
+            cam_job: Future[tuple[int, float]] | None) -> dict[str, Any]:  # fmt: skip
     surface = Surface(sc)
     traj = Trajectory(surface, sc.vehicle, sc.seed)
     anchor = Anchor(sc.origin_lat_deg, sc.origin_lon_deg)
@@ -90,13 +132,16 @@ def render(sc: Scenario, cfg: Config, out: Path, sensors: tuple[str, ...] = SENS
     t0 = time.perf_counter()
     cam_cfg = next(iter(cfg.camera.values()), None)
     if "camera" in sensors and cam_cfg is not None:
-        from tools.sim.camera import render_video
-
-        frames = render_video(surface, traj, cam_cfg, out / "camera.avi", sc.seed, camera_frames)
+        if cam_job is not None:
+            frames, timings["camera"] = cam_job.result()
+            timings["camera_wait"] = time.perf_counter() - t0
+        else:
+            frames, timings["camera"] = _camera(sc, cam_cfg, out / "camera.avi", camera_frames, surface, traj)
         manifest["files"]["camera"] = "camera.avi"
         manifest["files"]["camera_stamps"] = "camera.stamps.csv"
         manifest["camera_frames"] = frames
-    timings["camera"] = time.perf_counter() - t0
+    else:
+        timings["camera"] = 0.0
     (out / "drive.json").write_text(json.dumps(manifest, indent=1, sort_keys=True, default=str) + "\n")
     for k, v in timings.items():
         log.info("rendered %s in %.2f s (drive %.1f s)", k, v, traj.duration_s)

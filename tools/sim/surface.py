@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from tools.sim.distractors import ALBEDO, INTENSITY, Distractor
-from tools.sim.potholes import Pothole
+from tools.sim.potholes import HARMONICS, WALL_POWER, Pothole
 from tools.sim.road import STEP_M, Road
 from tools.sim.scenario import Scenario
 
@@ -17,8 +17,55 @@ PAINT_INTENSITY = 110.0
 WATER_INTENSITY = 3.0
 PAINT_ALBEDO = 3.2
 OFF_ROAD_ALBEDO = 0.8
+CHUNK = 8192
 
 Groups = list[tuple[Pothole | Distractor, np.ndarray]]
+
+
+def pothole_depression(p: Pothole, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """p.depression(x, y) by the same formula without arctan2 and cosines (equal within float rounding, ~1e-17 m).
+
+    With (u, v) the pothole frame, r = |(u, v)| and z = (u + iv) / r = e^(i theta): the ellipse radius is
+    a b r / sqrt(b^2 u^2 + a^2 v^2) and cos(k theta + phi) = Re(z^k e^(i phi)), so rho = r / R(theta) =
+    sqrt(b^2 u^2 + a^2 v^2) / (a b pert) with pert = 1 + sum c_k Re(z^k e^(i phi_k)). Points off the bounding
+    circle are 0 without evaluating it."""
+    if x.size > CHUNK:  # temporaries that stay in the cache
+        return np.concatenate([pothole_depression(p, x[i : i + CHUNK], y[i : i + CHUNK])
+                               for i in range(0, x.size, CHUNK)])  # fmt: skip
+    assert WALL_POWER == 6.0  # rho^6 below
+    dx, dy = x - p.cx, y - p.cy
+    c, sn = math.cos(p.yaw), math.sin(p.yaw)
+    out = np.zeros(dx.shape)
+    inside = np.flatnonzero(dx * dx + dy * dy < p.bound_m * p.bound_m)
+    if inside.size == 0:
+        return out
+    dx, dy = dx[inside], dy[inside]
+    u, v = dx * c + dy * sn, -dx * sn + dy * c
+    a, b = p.spec.length_m / 2, p.spec.width_m / 2
+    r = np.hypot(u, v)
+    pos = r > 0
+    inv = 1.0 / np.where(pos, r, 1.0)
+    zr, zi = np.where(pos, u * inv, 1.0), v * inv
+    pert = np.ones(u.shape)
+    pr, pi = zr, zi  # z^1
+    for k in range(1, max(HARMONICS) + 1):
+        if k > 1:
+            pr, pi = pr * zr - pi * zi, pr * zi + pi * zr
+        if k in HARMONICS:
+            j = HARMONICS.index(k)
+            pert += p.coef[j] * (pr * math.cos(p.phase[j]) - pi * math.sin(p.phase[j]))
+    rho = np.sqrt((b * u) ** 2 + (a * v) ** 2) / (a * b * pert)
+    r2 = rho * rho
+    out[inside] = np.where(rho < 1.0, p.spec.depth_m * (1.0 - np.minimum(r2 * r2 * r2, 1.0)), 0.0)
+    return out
+
+
+def pothole_visible_depression(p: Pothole, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """p.visible_depression by pothole_depression."""
+    d = pothole_depression(p, x, y)
+    if p.spec.water_fill > 0:
+        d = np.minimum(d, p.spec.depth_m * (1.0 - p.spec.water_fill))
+    return d
 
 
 class Surface:
@@ -56,7 +103,7 @@ class Surface:
         return [*self.potholes, *(d for d in self.distractors if d.spec.height_m != 0.0)]
 
     @staticmethod
-    def _within(groups: Groups, x: np.ndarray, y: np.ndarray, kind: type) -> list[tuple[Pothole | Distractor, np.ndarray]]:
+    def _within(groups: Groups, x: np.ndarray, y: np.ndarray, kind: type) -> Groups:
         """The (feature, indices) candidates of groups narrowed to each feature's bounding box (as _near does)."""
         out: list[tuple[Pothole | Distractor, np.ndarray]] = []
         for f, idx in groups:
@@ -81,7 +128,7 @@ class Surface:
         dep = np.zeros(x.size)
         for f, idx in pots:
             assert isinstance(f, Pothole)
-            dep[idx] = np.maximum(dep[idx], f.visible_depression(x[idx], y[idx]))
+            dep[idx] = np.maximum(dep[idx], pothole_visible_depression(f, x[idx], y[idx]))
         h = -dep
         for f, idx in dists:
             assert isinstance(f, Distractor)
@@ -119,7 +166,7 @@ class Surface:
     def route_st(self, x: np.ndarray, y: np.ndarray, s_hint: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """(s, t) of world points near s_hint (within tens of metres): the road.st projection, found without
         the tree: the sample nearest the projection on the hint's tangent, then on that sample's tangent
-        (twice). Equal to road.st but where the nearest sample is a tie (then within micrometres)."""
+        (twice). Equal to road.st but where the nearest sample is a tie (then within curvature * |t| * STEP_M)."""
         road = self.road
         x = np.ravel(np.asarray(x, dtype=np.float64))
         y = np.ravel(np.asarray(y, dtype=np.float64))
@@ -149,11 +196,11 @@ class Surface:
         dists = self._near(self.distractors, x, y) if groups is None else self._within(groups, x, y, Distractor)
         for f, idx in pots:
             assert isinstance(f, Pothole)
-            d = f.depression(x[idx], y[idx])
+            d = pothole_depression(f, x[idx], y[idx])
             inside = d > 0
             alb[idx] = np.where(inside, alb[idx] * (0.55 - 0.25 * d / f.spec.depth_m), alb[idx])
             inten[idx] = np.where(inside, 18.0, inten[idx])
-            w = f.water(x[idx], y[idx])
+            w = d > f.spec.depth_m * (1.0 - f.spec.water_fill) if f.spec.water_fill > 0 else np.zeros(idx.size, bool)
             water[idx] |= w
             inten[idx] = np.where(w, WATER_INTENSITY, inten[idx])
         for f, idx in dists:
