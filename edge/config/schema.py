@@ -195,7 +195,7 @@ class MonoConfig(Section):
     # candidates without detector boxes: motion depth on the near road band, coarse
     candidate_near_m: float = 5.0  # the band, metres ahead of the rear axle
     candidate_far_m: float = 12.0
-    candidate_half_width_m: float = 3.0
+    candidate_half_width_m: float = 2.7
     candidate_scale: float = 0.5
     candidate_min_depth_m: float = 0.015  # accumulated mean depth of a candidate
     candidate_min_size_m: float = 0.15
@@ -206,7 +206,7 @@ class MonoConfig(Section):
     min_depth_m: float = 0.012  # a region shallower than this is not reported
     # tracks across frames (one pothole, one track_id)
     gate_m: float = 0.6
-    min_hits: int = 2  # observations of a track before it is published
+    min_hits: int = 3  # measurements of a track before it is published (in at least half its frames)
     max_missed_frames: int = 8
     evidence_jpeg_quality: int = 80
     onnx_output: Literal["depth", "disparity"] = "disparity"  # what the relative-depth model outputs

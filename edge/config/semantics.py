@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ipaddress
+from urllib.parse import parse_qsl, urlsplit
 
 from edge.config.schema import Config
 from edge.config.validate import Problem
@@ -110,4 +111,21 @@ def check_semantics(cfg: Config) -> list[Problem]:
             out.append(Problem("mono.eta1", "thresholds must satisfy 0 < eta1 < eta2"))
         if cfg.mono.depth == "onnx" and not cfg.mono.depth_model:
             out.append(Problem("mono.depth_model", "required when mono.depth is 'onnx'"))
+    for i, target in enumerate(cfg.sync.targets):  # docs/sync.md; the URL is the outbox key of the target
+        url = target.url
+        if url.startswith(("postgresql://", "postgres://")):
+            parts = urlsplit(url)
+            if parts.password or "password" in dict(parse_qsl(parts.query)):
+                out.append(
+                    Problem(f"sync.targets[{i}].url", "holds a password: use PGPASSFILE, ~/.pgpass or PGPASSWORD")
+                )
+        elif not (url == "file" or (url.startswith("file:") and url.lower().endswith((".gpkg", ".geojson", ".json")))):
+            out.append(
+                Problem(
+                    f"sync.targets[{i}].url",
+                    f"not a sync target: {url!r} (postgresql://..., file:PATH.gpkg, file:PATH.geojson or file)",
+                )
+            )
+        if target.batch < 1:
+            out.append(Problem(f"sync.targets[{i}].batch", f"must be >= 1, got {target.batch}"))
     return out
