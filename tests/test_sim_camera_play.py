@@ -197,6 +197,6 @@ def test_eval_drives_prints_the_contract_keys(tmp_path: Path) -> None:
     assert drive["play_rc"] == 0 and drive["sent"]["udp"] > 100
     assert "service-fusion" in drive["processes"] and "service-tracker" in drive["processes"]
     fig = res["pipelines"]["fusion"]
-    assert fig is not None and CONTRACT_KEYS <= set(fig)
+    assert fig is not None and set(fig) >= CONTRACT_KEYS
     assert fig["truth"] == 2
     assert 0.0 <= fig["recall"] <= 1.0 and fig["found"] == drive["fusion_found"]
