@@ -13,7 +13,7 @@ from typing import Any
 
 import sqlite_utils
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 # Outbox states (the sync tool, issue 11, moves pending -> leased -> delivered | failed -> pending).
 OUTBOX_STATES = ("pending", "leased", "delivered", "failed", "superseded")
@@ -207,7 +207,12 @@ def _v2(db: sqlite_utils.Database) -> None:
     )
 
 
-MIGRATIONS = {1: _v1, 2: _v2}
+def _v3(db: sqlite_utils.Database) -> None:
+    # every record write marks the pothole's older outbox rows superseded: look them up by pothole, not by scan
+    _index(db, "outbox", ["pothole_uuid", "revision"], "outbox_pothole")
+
+
+MIGRATIONS = {1: _v1, 2: _v2, 3: _v3}
 
 
 def rtree_available(conn: sqlite3.Connection) -> bool:
