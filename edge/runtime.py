@@ -9,9 +9,11 @@ not a reason to withhold READY). SIGTERM/SIGINT stop the process within 2 s with
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -163,5 +165,21 @@ def run_process(name: str, cfg: Config, worker: Worker, *, log_level: str = "INF
     health_thread.join(0.5)
     bus.close()
     proc.notifier.close()
-    log.info("stopped")
-    return 1 if failure or worker_thread.is_alive() else 0
+    status = 1 if failure or worker_thread.is_alive() else 0
+    log.info("stopped status=%d", status)
+    _exit_now(status)
+    return status  # pragma: no cover - not reached
+
+
+def _exit_now(status: int) -> None:
+    """Leave without interpreter finalisation.
+
+    Native threads of Zenoh (and of onnxruntime, OpenCV) can still be inside a callback into Python when the
+    interpreter finalises, and a daemon thread killed there aborts the process ("exception not rethrown",
+    SIGABRT) after a clean stop. Everything that matters is closed above; flush and exit with the status.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(status)

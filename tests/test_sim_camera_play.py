@@ -141,8 +141,8 @@ def test_sim_play_emits_udp_nmea_and_slcan(tmp_path: Path) -> None:
     ready = tmp_path / "ready"
     t_start = time.time()
     play = subprocess.Popen([sys.executable, "-m", "edge", "sim", "play", str(drive), "--config", str(cfgpath),
-                             "--ready-file", str(ready), "--rate", "0.5"], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)  # fmt: skip
+                             "--ready-file", str(ready), "--rate", "0.5", "--device-wait", "0"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:
         deadline = time.time() + 20
         while not ready.exists() and time.time() < deadline:

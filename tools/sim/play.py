@@ -39,6 +39,8 @@ from tools.slcan_adapter import FakeSlcanAdapter, PtyLink
 log = logging.getLogger("tools.sim.play")
 HOUR_US = 3_600_000_000
 LEAD_S = 0.5
+DEVICE_WAIT_S = 10.0
+GPS_SETTLE_S = 1.0
 
 
 def rebase_data_packet(p: bytes, offset_us: int) -> bytes:
@@ -81,8 +83,24 @@ def _can_frames(path: Path, start_s: float) -> Iterator[tuple[float, can.Message
         yield float(ts[1:-1]) - start_s, msg
 
 
+def _wait_for_devices(adapter: FakeSlcanAdapter | None, gps_link: PtyLink | None, wait_s: float) -> None:
+    """Give the drivers time to open the ptys just created, so the drive does not start before they listen.
+
+    The fake CAN adapter knows when python-can opened its channel; a pty does not tell when its slave side is
+    opened, so the GPS gets a fixed settle time (drivers retry an absent device within their reconnect_max_s).
+    """
+    t0 = time.monotonic()
+    if adapter is not None:
+        while not adapter.is_open and time.monotonic() - t0 < wait_s:
+            time.sleep(0.02)
+        if not adapter.is_open and wait_s > 0:
+            log.warning("the CAN channel was not opened within %.1f s; playing anyway", wait_s)
+    if gps_link is not None:
+        time.sleep(max(0.0, GPS_SETTLE_S - (time.monotonic() - t0)))
+
+
 def play(cfg: Config, drive: Path, rate: float = 1.0, camera: bool = True, ready_file: str | None = None,
-         config_path: str | None = None) -> int:  # fmt: skip
+         config_path: str | None = None, device_wait_s: float = DEVICE_WAIT_S) -> int:  # fmt: skip
     try:
         manifest = json.loads((drive / "drive.json").read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -94,9 +112,6 @@ def play(cfg: Config, drive: Path, rate: float = 1.0, camera: bool = True, ready
     files = manifest["files"]
     start_ns = int(manifest["start_ns"])
     start = dt.datetime.fromtimestamp(start_ns / 1e9, dt.UTC)
-    wall0 = time.time() + LEAD_S
-    offset_us = round(wall0 * 1e6) - start_ns // 1000
-    offset = dt.timedelta(microseconds=offset_us)
     stop = False
 
     def on_signal(_s: int, _f: FrameType | None) -> None:
@@ -126,6 +141,10 @@ def play(cfg: Config, drive: Path, rate: float = 1.0, camera: bool = True, ready
         adapter = FakeSlcanAdapter(can_cfg.channel)
         cleanup.append(adapter)
         streams.append(((t, "can", m) for t, m in _can_frames(drive / files["can"], start_ns / 1e9)))
+    _wait_for_devices(adapter, gps_link, device_wait_s)
+    wall0 = time.time() + LEAD_S
+    offset_us = round(wall0 * 1e6) - start_ns // 1000
+    offset = dt.timedelta(microseconds=offset_us)
     cam_proc: subprocess.Popen[bytes] | None = None
     cam_items = list(cfg.camera.items())
     if camera and "camera" in files and cam_items:
