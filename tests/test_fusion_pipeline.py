@@ -116,6 +116,30 @@ def test_lidar_clock_minutes_off_is_reported_and_survived(drive: tuple[SimDrive,
     assert matched == n_truth
 
 
+def test_a_lagging_service_is_not_a_clock_mismatch(drive: tuple[SimDrive, list[SimStep]]) -> None:
+    """Scans handled 2.5 s after they arrived (a busy CPU, scans queued) while the speed samples are drained up
+    to now: the stamps are right, only late; receipt times tell the lag from a clock that is off."""
+    d, steps = drive
+    lag = 25  # sweeps (2.5 s)
+    pipe = FusionPipeline.from_config(d.cfg)
+    found = 0
+
+    def rx(stamp_ns: int) -> int:  # host receipt: 3 ms after the measurement, on an arbitrary monotonic origin
+        return stamp_ns - d.start_ns + 3_000_000 + 10**12
+
+    for i in range(len(steps) + lag):
+        if i < len(steps):
+            for s in steps[i].speeds:
+                pipe.on_speed(msgspec.structs.replace(s, recv_mono_ns=rx(s.stamp_ns)))
+        if i >= lag:
+            sc = steps[i - lag].scan
+            end = sc.stamp_ns + round(float(sc.t_offset_s.to_numpy().max()) * 1e9)
+            obs = pipe.on_scan(msgspec.structs.replace(sc, recv_mono_ns=rx(end)))
+            found += sum(1 for o in obs if o.status == "final")
+    assert pipe.counters.clock_mismatch == 0
+    assert found >= 1
+
+
 def test_bad_scan_is_counted_not_fatal(drive: tuple[SimDrive, list[SimStep]]) -> None:
     d, steps = drive
     pipe = FusionPipeline.from_config(d.cfg)

@@ -43,8 +43,9 @@ def test_tracker_process_alerts_and_stores_through_an_outage(tmp_path: Path) -> 
                 if not (2.0 <= t_s < 12.0) and i % 3 == 0:
                     fix_pub.put(fix(t, north, V, i))
                 spd_pub.put(speed(t, V, 0.0, i))
-                if 4.0 <= pothole[1] - north <= 20.0:
-                    obs_pub.put(observation(t, north, pothole, seq=i))
+                if 4.0 <= pothole[1] - north <= 20.0:  # provisional from afar, final close (the fusion way)
+                    status = "final" if pothole[1] - north < 5.0 else "provisional"
+                    obs_pub.put(observation(t, north, pothole, seq=i, status=status))
                 if i == 10:
                     bad = observation(t, north, pothole, seq=i)
                     obs_pub.put(

@@ -31,9 +31,11 @@ def _box(a: np.ndarray, k: int) -> np.ndarray:
     return cv2.boxFilter(a, cv2.CV_64F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
 
-def road_surface(mean: np.ndarray, count: np.ndarray, step: float,
-                 cfg: BackgroundConfig | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """(road height under every cell (NaN where unsupported), the final inlier mask)."""
+def road_surface(mean: np.ndarray, count: np.ndarray, step: float, cfg: BackgroundConfig | None = None,
+                 init: np.ndarray | None = None, sigma_band: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(road height under every cell (NaN where unsupported), the final inlier mask). ``init``: the cells the
+    first fit uses (default: every observed cell); ``sigma_band``: widen the inlier band to 3 sigma of the
+    residuals (off: the band is exactly below_m .. above_m)."""
     c = cfg or BackgroundConfig()
     k = max(3, round(c.box_m / step) | 1)
     m, n = mean.shape
@@ -42,7 +44,7 @@ def road_surface(mean: np.ndarray, count: np.ndarray, step: float,
     w0 = np.minimum(count, c.weight_cap).astype(np.float64) * obs
     xi = np.arange(m, dtype=np.float64)[:, None] * np.ones((1, n))  # cell units: well conditioned
     yj = np.ones((m, 1)) * np.arange(n, dtype=np.float64)[None, :]
-    inl = obs.copy()
+    inl = obs.copy() if init is None else obs & init
     bg = np.full(mean.shape, np.nan)
     min_w = c.min_support * k * k
     for _ in range(c.passes):
@@ -67,6 +69,6 @@ def road_surface(mean: np.ndarray, count: np.ndarray, step: float,
         good = obs & np.isfinite(r)
         if np.count_nonzero(good) < 9:
             break
-        sigma = 1.4826 * float(np.median(np.abs(r[good & inl]))) if (good & inl).any() else 0.0
+        sigma = 1.4826 * float(np.median(np.abs(r[good & inl]))) if (good & inl).any() and sigma_band else 0.0
         inl = good & (r > -max(c.below_m, 3 * sigma)) & (r < max(c.above_m, 3 * sigma))
     return bg, inl

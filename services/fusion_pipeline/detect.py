@@ -43,6 +43,10 @@ class DetectConfig:
     depth_points: int = 20  # points behind the robust maximum depth
     fill_iterations: int = 4  # unobserved cells (shadowed behind a rim) filled from >= 3 neighbours, this deep
     rim_correction: bool = True
+    # a hole lies below the road on every side: its depth under the lower envelope of the road around it (the
+    # regions left out) over its depth under the sliding road fit; the foot of a speed hump (the fit lifted by
+    # the hump) reads ~0
+    min_below_low: float = 0.4
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
 
 
@@ -85,6 +89,7 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     rej: list[Detection] = []
     m_rows, n_cols = obs.shape
     kernel = np.ones((3, 3), np.uint8)
+    low = lower_road(win, [p.mask for p in res.potholes], bg, cfg) if res.potholes else None
     for p in res.potholes:
         if cfg.rim_correction:
             p = rim_corrected(p, res.depth, win.step, kernel)
@@ -105,8 +110,40 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
             d.reason = f"a filled rectangle (fill {fill:.2f}: a drain or a cover)"
         elif coverage < cfg.min_coverage:
             d.reason = f"coverage {coverage:.2f} < {cfg.min_coverage:.2f}"
+        elif low is not None and (below := below_lower_road(win, p.mask & obs, bg, low)) < cfg.min_below_low:
+            d.reason = f"below-road {below:.2f} < {cfg.min_below_low:.2f} (not below the road around it: a hump's foot)"
         (rej if d.reason else acc).append(d)
     return acc, rej
+
+
+LOW_ROAD = BackgroundConfig(box_m=2.6, passes=4, below_m=0.05, above_m=0.004)
+
+
+def lower_road(win: Window, masks: list[np.ndarray], bg: np.ndarray, cfg: DetectConfig) -> np.ndarray:
+    """The road's lower envelope under every cell: the sliding plane fits with the candidate regions left out
+    and an inlier band that drops what stands above the fit (a hump, a kerb) rather than what lies below."""
+    holes = np.zeros(win.mean.shape, bool)
+    for m in masks:
+        holes |= m
+    holes = cv2.dilate(holes.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    with np.errstate(invalid="ignore"):
+        start = ~holes & (win.mean - bg <= LOW_ROAD.above_m)  # start from what lies under the road fit
+    low, _ = road_surface(win.mean, np.where(holes, 0, win.count), win.step,
+                          replace(LOW_ROAD, box_m=cfg.background.box_m), init=start, sigma_band=False)  # fmt: skip
+    return low
+
+
+def below_lower_road(win: Window, cells: np.ndarray, bg: np.ndarray, low: np.ndarray) -> float:
+    """How deep the region lies under the road's lower envelope, as a share of its depth under the road fit
+    (robust: the 80th percentile of each over the region's observed cells)."""
+    z = win.mean[cells]
+    d_fit = bg[cells] - z
+    d_low = low[cells] - z
+    ok = np.isfinite(d_fit) & np.isfinite(d_low)
+    if np.count_nonzero(ok) < 3:
+        return 1.0  # nothing to judge by: no verdict
+    a = float(np.percentile(d_fit[ok], 80))
+    return float(np.percentile(d_low[ok], 80)) / a if a > 1e-4 else 1.0
 
 
 def rim_corrected(p: PotholeMeasurement, depth: np.ndarray, step: float, kernel: np.ndarray) -> PotholeMeasurement:

@@ -98,6 +98,7 @@ class FusionPipeline:
         self.bands = {"final": BandState(cfg.final_x_m), "provisional": BandState(cfg.provisional_x_m)}
         self.seq = 0
         self.last_sweep_stamp_ns: int | None = None
+        self.last_speed: tuple[int, int] | None = None  # (stamp_ns, recv_mono_ns) of the newest speed sample used
         self.last_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.last_t_ref_ns: int = 0
         self.lidar_clock: Clock | None = None
@@ -116,7 +117,19 @@ class FusionPipeline:
 
     # -- inputs --------------------------------------------------------------------------------------------
     def on_speed(self, msg: VehicleSpeed) -> bool:
-        return self.odo.add_speed(msg.stamp_ns, msg.speed_mps, msg.yaw_rate_rps)
+        used = self.odo.add_speed(msg.stamp_ns, msg.speed_mps, msg.yaw_rate_rps)
+        if used:
+            self.last_speed = (msg.stamp_ns, msg.recv_mono_ns)
+        return used
+
+    def clock_offset_ns(self, msg: LidarScan) -> int:
+        """How far the scan's clock runs from the speed's: the stamp difference less the receipt difference, so
+        a service that lags behind its inputs (a busy CPU, scans queued) is not taken for a clock mismatch."""
+        last = self.odo.last_ns or msg.stamp_ns
+        if self.last_speed is None or msg.recv_mono_ns <= 0 or self.last_speed[1] <= 0:
+            return msg.stamp_ns - last
+        s_stamp, s_mono = self.last_speed
+        return (msg.stamp_ns - s_stamp) - (msg.recv_mono_ns - s_mono)
 
     def on_fix(self, msg: GnssFix) -> bool:
         if not msg.valid:
@@ -153,14 +166,15 @@ class FusionPipeline:
             return []
         self.lidar_clock = msg.clock
         stamp = msg.stamp_ns
-        last = self.odo.last_ns or stamp
-        if abs(stamp - last) > CLOCK_MISMATCH_NS:
-            # a LiDAR clock off from the speed's (no PPS, a device clock): place the sweep at the newest speed
+        offset = self.clock_offset_ns(msg)
+        if abs(offset) > CLOCK_MISMATCH_NS:
+            # a LiDAR clock off from the speed's (no PPS, a device clock): move the sweep onto the speed's clock
+            # (its receipt against the newest speed sample's receipt)
             self.counters.clock_mismatch += 1
-            self._error("clock_mismatch", f"scan stamp {(stamp - last) / 1e9:+.1f} s from the speed's clock "
-                        f"(LiDAR clock {msg.clock}); the sweep's end placed at the newest speed sample")  # fmt: skip
+            self._error("clock_mismatch", f"scan stamp {offset / 1e9:+.1f} s from the speed's clock "
+                        f"(LiDAR clock {msg.clock}); the sweep placed by its receipt time")  # fmt: skip
             span_ns = round(float(toff.max()) * 1e9) if toff.size else 0
-            stamp = last - span_ns  # the sweep is complete when it arrives: its newest point ~ the newest speed
+            stamp -= offset + span_ns  # the sweep is complete when it arrives: its newest point ~ its receipt
         self.counters.sweeps += 1
         self.counters.points_in += int(xyz.shape[0])
         sw = deskew(xyz, toff, stamp, self.r_ext, self.t_ext, self.odo, self.cfg.crop)

@@ -31,6 +31,9 @@ MAX_PENDING_OBS = 10_000
 KNOWN_REFRESH_S = 2.0
 RETRY_S = 2.0
 DRIVE_TRACK_FLUSH_POINTS = 30
+# methods whose provisional observations preview a final measurement of the same pipeline (the fusion
+# profile chain measures every candidate again once it is passed); camera-only candidates stay provisional
+PREVIEW_METHODS = frozenset({"profile", "profile+box"})
 
 
 @dataclass
@@ -153,10 +156,7 @@ class TrackerEngine:
         pose = self.pose.pose_at(obs.stamp_ns)
         if pose is None:
             return None
-        p = place(obs, pose)
-        if p.georef == "dead_reckoning":
-            self.counters.placed_dead_reckoning += 1
-        return self.assoc.assign(p)
+        return self.assoc.assign(place(obs, pose))
 
     # -- alerts ----------------------------------------------------------------------------------
 
@@ -241,7 +241,7 @@ class TrackerEngine:
         for tid in [
             t.id
             for t in self.assoc.tracks.values()
-            if pose.to_vehicle(t.east_m, t.north_m)[0] < -self.cfg.pass_margin_m
+            if pose.to_vehicle(t.east_m, t.north_m)[0] < -self.cfg.pass_margin_m and self._fixes_cover(t)
         ]:
             self._finalise(self.assoc.pop(tid))
         self._refresh_known(pose.east_m, pose.north_m)
@@ -274,6 +274,13 @@ class TrackerEngine:
             self._last_track_point_ns = self.now_ns
             if len(self._track_points) >= DRIVE_TRACK_FLUSH_POINTS:
                 self._flush_drive_track()
+
+    def _fixes_cover(self, t: Track) -> bool:
+        """A fix at or after the track's newest observation has come (so it is placed between fixes), or none
+        will in time: no fix for max_fix_gap_s of data time past it (an outage: dead reckoning it is)."""
+        newest = max(m.obs.stamp_ns for m in t.members)
+        last_fix = self.pose.newest_fix_ns
+        return (last_fix is not None and last_fix >= newest) or self.now_ns - newest > int(self.cfg.max_fix_gap_s * 1e9)
 
     def flush(self) -> None:
         """At stop: every open track is final, the drive track is written, pending writes tried once more."""
@@ -337,8 +344,26 @@ class TrackerEngine:
                 best = (d, k)
         return best[1] if best else None
 
+    def _replaced(self, track: Track) -> Track:
+        """The track with every member placed again with the pose known now: an observation is placed on
+        arrival, often just ahead of the newest fix (dead reckoning); by the time its track is final the
+        fixes around its stamp have come, so it is interpolated between them."""
+        out = Track(track.id, alerted_severity=track.alerted_severity, known_uuid=track.known_uuid)
+        for m in track.members:
+            pose = self.pose.pose_at(m.obs.stamp_ns)
+            out.add(place(m.obs, pose) if pose is not None else m)
+        return out
+
     def _finalise(self, track: Track) -> None:
         assert self.pose.frame is not None
+        if track.members and all(m.obs.status != "final" and m.obs.method in PREVIEW_METHODS for m in track.members):
+            # previews of a geometric measurement whose final pass never confirmed it (the pipeline rejected
+            # it at close range): nothing to store
+            self.counters.extra["unconfirmed_previews"] = self.counters.extra.get("unconfirmed_previews", 0) + 1
+            log.debug("track %d dropped: %d provisional observations, no final one", track.id, len(track.members))
+            return
+        track = self._replaced(track)
+        self.counters.placed_dead_reckoning += sum(1 for m in track.members if m.georef == "dead_reckoning")
         pose_sigma = max(m.sigma_m for m in track.members) if track.members else self.cfg.gnss_sigma_m
         pose_sigma = math.sqrt(max(0.0, pose_sigma**2 - track.rel_sigma_m**2))
         f = fuse(track, pose_sigma)

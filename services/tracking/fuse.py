@@ -1,7 +1,8 @@
 """Robust weighted fusion of a track's measurements, and the merge of a pass into a stored record.
 
 Each measurement is the weighted median of the observations that carry it; the weight is
-coverage x confidence x the method's weight x 2 for a pipeline's final estimate. Metric quantities (depth,
+coverage x confidence x the method's weight x 2 for a pipeline's final estimate; once a track holds a final
+observation its provisional ones (measured from afar) no longer count. Metric quantities (depth,
 volume) come only from observations whose depth is metric. Severity follows from the fused depth and size
 through edge.severity (the one place it is decided); a track without metric depth takes the weighted vote
 of its observations' classes.
@@ -87,6 +88,10 @@ def observation_severity(
 def fuse(track: Track, pose_sigma_m: float) -> Fused:
     ms = track.members
     w = [weight(m.obs.method, m.obs.coverage, m.obs.confidence, m.obs.status == "final") for m in ms]
+    if any(m.obs.status == "final" for m in ms):
+        # a provisional estimate was made from afar (part of the bowl seen): once a final one exists it only
+        # counts for association and alerts, not for the measurements
+        w = [wi if m.obs.status == "final" else 0.0 for wi, m in zip(w, ms, strict=True)]
     metric = [m.obs.depth_kind == "metric" for m in ms]
     wm = [wi if is_m else 0.0 for wi, is_m in zip(w, metric, strict=True)]
 

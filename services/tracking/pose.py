@@ -86,6 +86,10 @@ class PoseEstimator:
     def ready(self) -> bool:
         return bool(self._fixes)
 
+    @property
+    def newest_fix_ns(self) -> int | None:
+        return self._fixes[-1].t_ns if self._fixes else None
+
     def _sigma(self, fix: GnssFix) -> float:
         if fix.h_acc_m is not None and fix.h_acc_m > 0:
             return float(fix.h_acc_m)
