@@ -26,12 +26,11 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pytest
 from harness import make_config
 from test_systemd_install import install_tree
-
-from edge.config import load_config
 
 # The watchdog the test hands the process: shorter than the units' WatchdogSec= so pings come quickly.
 TEST_WATCHDOG_S = 2.0
@@ -378,7 +377,12 @@ def start_as_systemd(
 
 @pytest.mark.parametrize("template", UNITS)
 def test_execstart_sends_ready_and_watchdog_pings(tmp_path: Path, notify: NotifySocket, template: str) -> None:
-    cfgpath = make_config(tmp_path, lambda raw: raw["gnss"]["main"].update(port=str(tmp_path / "no-such-gps")))
+    def patch(raw: dict[str, Any]) -> None:
+        raw["gnss"]["main"]["port"] = str(tmp_path / "no-such-gps")  # a missing device still gives READY=1
+        if template == "pothole-detector.service":
+            raw["detector"] = {"enabled": True, "model": "builtin:pothole-det"}  # the shipped model
+
+    cfgpath = make_config(tmp_path, patch)
     unit, instance = installed(tmp_path, cfgpath, template)
     argv = shlex.split(specifiers(unit.one("Service", "ExecStart"), instance, ""))
     assert argv[0] == f"{sys.prefix}/bin/pothole"
@@ -387,10 +391,6 @@ def test_execstart_sends_ready_and_watchdog_pings(tmp_path: Path, notify: Notify
     module = command_module(argv)
     if importlib.util.find_spec(module.split(".")[0]) is None or importlib.util.find_spec(module) is None:
         pytest.skip(f"{template}: `{' '.join(argv[1:3])}` needs {module}, which does not exist yet")
-    if module == "services.detector":
-        cfg = load_config(cfgpath)
-        if not cfg.detector.enabled:
-            pytest.skip("the detector only runs with a model configured (ConditionPathExists=)")
     i = argv.index("--config")
     argv[i + 1] = str(cfgpath)  # the vehicle's /etc/pothole-edge/config.toml -> this test's vehicle
     proc = start_as_systemd(unit, argv, instance, notify, tmp_path, template)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from edge.config import Config, ConfigError, load_config, process_names
 from edge.config.schema import Record
+from edge.detect.model_path import resolve_model
 
 SHIPPED_VENV = "/opt/pothole-edge/venv"
 UNIT_CONFIG = "/etc/pothole-edge/config.toml"
@@ -155,7 +156,7 @@ def plan_for(cfg: Config, venv: str, package_dir: Path | None) -> Plan:
             plan.warnings.append(f"{unit}: record.dir {rec.dir} is under PrivateTmp= and vanishes with the unit")
 
     if cfg.detector.enabled:
-        model = cfg.detector.model
+        model = str(resolve_model(cfg.detector.model))  # builtin:NAME is a file in the installed package
         if not Path(model).is_absolute():
             raise InstallError(f"detector.model {model!r} must be an absolute path under systemd")
         plan.add("pothole-detector.service", "Unit", f"ConditionPathExists={model}")
