@@ -25,7 +25,11 @@ test: lint
 	$(BIN)/python -m pytest tests
 
 eval: $(STAMP)
-	$(BIN)/pothole eval --drives 10 --speeds 30,40,50 --json
+	$(BIN)/python -m pip install --quiet -e '.[plots]'
+	mkdir -p out
+	$(BIN)/pothole eval --drives 9 --potholes 12 --speeds 30,40,50 --json --plots docs/measured > out/eval.json
+	$(BIN)/pothole bench --json > out/bench.json
+	$(BIN)/python -m tools.measured --eval out/eval.json --bench out/bench.json --readme README.md --plots docs/measured
 
 clean:
 	rm -rf $(VENV) build *.egg-info

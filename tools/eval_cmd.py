@@ -1,11 +1,13 @@
 """`pothole eval`: match found potholes against the simulator's truth.
 
     pothole eval --truth truth.json --found found.json [--json]
-    pothole eval --drives N --speeds 30,40,50 [--seed S] [--pipeline fusion|mono|both] [--json]
+    pothole eval --drives N --speeds 30,40,50 [--seed S] [--pipeline fusion|mono|both] [--json] [--plots DIR]
 
 The first scores one list of found potholes (format: tools/sim/matcher.py, docs/sim.md). The second renders
-N random drives per speed, plays each through the whole system with `sim play` and aggregates per pipeline;
-a pipeline whose service does not exist yet reports null. Exit 0 when the run completed.
+N random drives per speed, plays each through the whole system with `sim play` and aggregates per pipeline
+(overall, per speed, per size class, and one row per pothole); a pipeline whose service does not exist yet
+reports null. `--plots DIR` also writes the PNGs of tools/sim/plots.py (needs the optional extra `plots`,
+matplotlib; checked before anything runs). Exit 0 when the run completed.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=1.0, help="sim play rate")
     parser.add_argument("--work", default=None, help="folder for rendered drives (cached by their inputs)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--plots", default=None, metavar="DIR",
+                        help="also write the plots (PNG) into DIR (needs matplotlib: the extra 'plots')")
 
 
 def _print(obj: dict[str, Any], as_json: bool) -> None:
@@ -42,9 +46,24 @@ def _print(obj: dict[str, Any], as_json: bool) -> None:
         print(f"{k:28s} {v}")
 
 
+def _write_plots(result: dict[str, Any], folder: str) -> None:
+    """The plots; a failure is logged, never loses the figures (they are printed after this)."""
+    from tools.sim import plots
+
+    try:
+        for path in plots.write_plots(result, folder):
+            log.info("wrote %s", path)
+    except (OSError, ValueError, plots.PlotsUnavailableError) as e:
+        log.error("plots into %s failed: %s", folder, e)
+
+
 def run(args: argparse.Namespace) -> int:
     setup_logging("eval", str(args.log_level))
-    from tools.sim import matcher, truth
+    from tools.sim import matcher, plots, truth
+
+    if args.plots and not plots.available():
+        log.error("--plots needs matplotlib: pip install 'pothole-edge[plots]'")
+        return 2
 
     if args.truth or args.found:
         if not (args.truth and args.found):
@@ -56,7 +75,12 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as e:
             log.error("%s", e)
             return 2
-        _print(matcher.summarise([matcher.match(tr, found)]), args.json)
+        res = matcher.match(tr, found)
+        _print(matcher.summarise([res]), args.json)
+        if args.plots:
+            from tools.sim.evaluate import pothole_rows
+
+            _write_plots({"potholes": pothole_rows(tr, found, res, pipeline="found", speed_mph=0.0)}, args.plots)
         return 0
     if args.drives is None:
         log.error("give --truth and --found, or --drives N")
@@ -69,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
         log.error("--speeds must be a comma list of numbers, got %r", args.speeds)
         return 2
     result = evaluate(args, speeds)
+    if args.plots:
+        _write_plots(result, args.plots)
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:

@@ -13,6 +13,9 @@ from tools.sim.render import render
 from tools.sim.scenario import Scenario
 
 _SIM_DIR = Path(__file__).resolve().parent
+# the modules whose code decides the rendered bytes (not the player, the matcher, the evaluation...)
+RENDER_MODULES = ("scenario", "geo", "road", "potholes", "distractors", "surface", "vehicle", "raycast", "lidar",
+                  "pcap", "camera", "gnss", "can", "truth", "render")  # fmt: skip
 
 
 def cache_root() -> Path:
@@ -22,7 +25,8 @@ def cache_root() -> Path:
 
 def _code_hash() -> str:
     h = hashlib.sha256()
-    for path in sorted(_SIM_DIR.glob("*.py")):
+    for name in RENDER_MODULES:
+        path = _SIM_DIR / f"{name}.py"
         h.update(path.name.encode())
         h.update(path.read_bytes())
     for dep in ("drivers/velodyne_encode.py", "drivers/velodyne_models.py", "drivers/camera_stamps.py"):

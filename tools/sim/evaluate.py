@@ -5,6 +5,10 @@ Drives are rendered once and cached by their inputs (tools/sim/drive_cache.py). 
 all three pipelines (tools/sim/system_run.py): `fusion` and `mono` (each pipeline's observations through the
 tracker engine alone) and `both` (the real tracker's queue). A pipeline whose service is not in this checkout,
 or is disabled in the config, reports null.
+
+Beside the contract's keys (docs/sim.md) the result holds `by_speed` ({speed: {pipeline: figures}}), `by_size`
+({pipeline: {size class: figures of that class's potholes}}), `potholes` (one row per true pothole per pipeline
+and drive: truth, what was found for it, signed errors; the plots' input, tools/sim/plots.py) and `commit`.
 """
 
 from __future__ import annotations
@@ -16,31 +20,105 @@ from pathlib import Path
 from typing import Any
 
 from edge.config import load_config
+from tools.measured import git_commit
 from tools.sim import matcher, truth
 from tools.sim.drive_cache import cache_root, rendered_drive
 from tools.sim.scenario import random_scenario
 from tools.sim.system_run import module_exists, run_system
+from tools.sim.truth import SIZE_CLASSES
 
 log = logging.getLogger("tools.eval")
 
 ALL_PIPELINES = ("fusion", "mono", "both")
 
 
-def sensors_for(pipelines: list[str]) -> tuple[str, ...]:
-    """The camera is rendered only when a camera pipeline will run (it is the costly sensor)."""
-    camera = "mono" in pipelines or "both" in pipelines or module_exists("services.detector")
-    return ("truth", "gnss", "can", "lidar") + (("camera",) if camera and module_exists("services.mono") else ())
+def sensors_for(pipelines: list[str], detector_enabled: bool) -> tuple[str, ...]:
+    """The camera is rendered only when something will look at it (it is the costly sensor): the mono pipeline,
+    or the detector feeding fusion's boxes."""
+    mono = ("mono" in pipelines or "both" in pipelines) and module_exists("services.mono")
+    boxes = detector_enabled and module_exists("services.detector")
+    return ("truth", "gnss", "can", "lidar") + (("camera",) if mono or boxes else ())
+
+
+def _signed_pct(found: Any, true: float) -> float | None:
+    if not isinstance(found, int | float) or true <= 0:
+        return None
+    return (float(found) - true) / true * 100.0
+
+
+def pothole_rows(tr: dict[str, Any], found: list[dict[str, Any]], res: matcher.MatchResult,
+                 **context: Any) -> list[dict[str, Any]]:  # fmt: skip
+    """One row per true pothole: its truth, what was found for it (None when missed), signed errors
+    (found - true; % of the truth). ``context`` (speed_mph, seed, pipeline, ...) is copied into every row."""
+    pairs = {p.truth_id: p for p in res.pairs}
+    rows: list[dict[str, Any]] = []
+    for t in tr["potholes"]:
+        pair = pairs.get(str(t["id"]))
+        f = found[pair.found_index] if pair is not None and pair.found_index is not None else {}
+        depth = f.get("depth_max_m")
+        row: dict[str, Any] = {
+            **context,
+            "truth_id": str(t["id"]),
+            "size_class": t.get("size_class"),
+            "diameter_m": t.get("diameter_m"),
+            "water_filled": bool(t.get("water_filled", False)),
+            "depth_true_m": t["depth_max_m"],
+            "area_true_m2": t["area_m2"],
+            "volume_true_m3": t["volume_m3"],
+            "severity_true": t.get("severity_fhwa"),
+            "matched": pair is not None,
+            "depth_found_m": depth if isinstance(depth, int | float) else None,
+            "area_found_m2": f.get("area_m2"),
+            "volume_found_m3": f.get("volume_m3"),
+            "severity_found": f.get("severity_fhwa"),
+            "depth_err_mm": (float(depth) - t["depth_max_m"]) * 1000 if isinstance(depth, int | float) else None,
+            "depth_err_pct": _signed_pct(depth, t["depth_max_m"]),
+            "area_err_pct": _signed_pct(f.get("area_m2"), t["area_m2"]),
+            "volume_err_pct": _signed_pct(f.get("volume_m3"), t["volume_m3"]),
+            "position_err_m": pair.position_err_m if pair is not None else None,
+            "iou": pair.iou if pair is not None else None,
+        }
+        rows.append(row)
+    return rows
+
+
+def _mean_abs(rows: list[dict[str, Any]], key: str) -> float | None:
+    v = [abs(r[key]) for r in rows if r.get(key) is not None]
+    return sum(v) / len(v) if v else None
+
+
+def size_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per size class (small < 0.3 m <= medium < 0.75 m <= large): counts, recall with its Wilson interval and
+    the mean absolute errors of the matched potholes of that class."""
+    out: dict[str, Any] = {}
+    for _, _, name in SIZE_CLASSES:
+        cls = [r for r in rows if r["size_class"] == name]
+        hit = [r for r in cls if r["matched"]]
+        sev = [r["severity_found"] == r["severity_true"] for r in hit if r["severity_found"] is not None]
+        out[name] = {
+            "truth": len(cls),
+            "matched": len(hit),
+            "recall": len(hit) / len(cls) if cls else None,
+            "recall_ci": matcher.wilson(len(hit), len(cls)),
+            "depth_err_mm_mean": _mean_abs(hit, "depth_err_mm"),
+            "depth_err_pct_mean": _mean_abs(hit, "depth_err_pct"),
+            "area_err_pct_mean": _mean_abs(hit, "area_err_pct"),
+            "volume_err_pct_mean": _mean_abs(hit, "volume_err_pct"),
+            "severity_fhwa_agreement": sum(sev) / len(sev) if sev else None,
+        }
+    return out
 
 
 def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
     cfg = load_config(args.config)
     pipelines = list(ALL_PIPELINES) if args.pipeline in (None, "all") else [args.pipeline]
-    sensors = sensors_for(pipelines)
+    sensors = sensors_for(pipelines, cfg.detector.enabled)
     work = Path(args.work) if args.work else cache_root().parent / "eval"
     results: dict[str, list[matcher.MatchResult]] = {p: [] for p in pipelines}
     ran: dict[str, bool] = dict.fromkeys(pipelines, False)
     drives: list[dict[str, Any]] = []
     by_speed: dict[str, dict[str, list[matcher.MatchResult]]] = {}
+    rows: list[dict[str, Any]] = []
     for speed in speeds:
         for i in range(args.drives):
             seed = args.seed * 1000 + i
@@ -60,6 +138,7 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
                 res = matcher.match(tr, found)
                 results[p].append(res)
                 by_speed.setdefault(f"{speed:g}", {}).setdefault(p, []).append(res)
+                rows += pothole_rows(tr, found, res, pipeline=p, speed_mph=speed, seed=seed, drive=drive.name)
                 entry[f"{p}_found"] = len(found)
             drives.append(entry)
             log.info("drive %s at %g mph: render %.1f s (cached %s), play %.1f s", drive.name, speed, render_s,
@@ -70,5 +149,11 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
         "rendered": list(sensors),
         "pipelines": {p: (matcher.summarise(results[p]) if ran[p] else None) for p in pipelines},
         "by_speed": {s: {p: matcher.summarise(r) for p, r in d.items()} for s, d in by_speed.items()},
+        "by_size": {p: size_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},
+        "potholes": rows,
+        "potholes_per_drive": args.potholes,
+        "seed": args.seed,
+        "rate": args.rate,
+        "commit": git_commit(),
         "drives": drives,
     }

@@ -47,6 +47,7 @@ class Pair:
     volume_err_pct: float | None
     severity_agrees: bool | None
     iou: float | None
+    found_index: int | None = None  # the paired item's index in the found list
 
 
 @dataclass
@@ -166,6 +167,7 @@ def match(truth: dict[str, Any], found: list[dict[str, Any]], gate_m: float = GA
             volume_err_pct=_pct(f.get("volume_m3"), p["volume_m3"]),
             severity_agrees=None if sev == "<absent>" else sev == p.get("severity_fhwa"),
             iou=float(ious[i, j]) if f_poly[i] is not None else None,
+            found_index=i,
         ))  # fmt: skip
     for i in range(len(found)):
         if i in paired_f:

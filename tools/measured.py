@@ -1,0 +1,395 @@
+"""Write the README's "Measured" section from an eval JSON (`pothole eval --drives ... --json`) and a bench JSON
+(`pothole bench --json`), at the commit they describe (`git rev-parse --short HEAD`).
+
+    python -m tools.measured --eval eval.json --bench bench.json [--readme README.md] [--plots docs/measured]
+
+The section (from its "## Measured" heading to the next "## " heading) is replaced, or inserted before
+"## Status" when absent; the rest of the README is left byte for byte. Every number in it comes from the two
+files; nothing is typed by hand. Exit 2 with a message naming the file when an input cannot be used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("tools.measured")
+
+ROOT = Path(__file__).resolve().parents[1]
+HEADING = "## Measured"
+PIPELINE_NAMES = {"fusion": "fusion (LiDAR + camera boxes)", "mono": "mono (camera only)",
+                  "both": "both (the tracker's queue)"}  # fmt: skip
+SIZE_ORDER = ("small", "medium", "large")
+FULL_SET_PER_SPEED = 100  # the brief's accuracy targets are over >= 100 potholes per speed
+PLOTS = (
+    ("depth_found_vs_true.png", "found against true depth"),
+    ("volume_found_vs_true.png", "found against true volume"),
+    ("error_vs_speed.png", "recall and errors against speed"),
+    ("error_vs_size.png", "errors against pothole size"),
+)
+
+
+class InputError(ValueError):
+    """An eval or bench file that cannot be used (names the file and what is wrong)."""
+
+
+def git_commit(root: Path = ROOT) -> str | None:
+    """The short hash of HEAD, or None outside a git checkout."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                             timeout=10, check=False)  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
+
+
+def git_dirty(root: Path = ROOT) -> bool:
+    """Whether tracked files other than the README and the plots differ from HEAD."""
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!README.md",
+                              ":!docs/measured"], cwd=root, capture_output=True, text=True, timeout=10,
+                             check=False)  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return out.returncode == 0 and bool(out.stdout.strip())
+
+
+def _num(v: Any, fmt: str = "{:.3f}", suffix: str = "") -> str:
+    if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(float(v)):
+        return "–"
+    return fmt.format(v) + suffix
+
+
+def _frac_ci(v: Any, ci: Any) -> str:
+    if not isinstance(v, int | float):
+        return "–"
+    if isinstance(ci, list) and len(ci) == 2:
+        return f"{v:.3f} ({ci[0]:.2f}-{ci[1]:.2f})"
+    return f"{v:.3f}"
+
+
+def _pct_of(v: Any) -> str:
+    return _num(v * 100 if isinstance(v, int | float) else None, "{:.1f}", " %")
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return out
+
+
+def _ordered(d: dict[str, Any]) -> list[tuple[str, Any]]:
+    """Pipelines in the order fusion, mono, both, then any other."""
+    order = list(PIPELINE_NAMES)
+    return sorted(d.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order))
+
+
+def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str]:
+    if fig is None:
+        return [label, speed, "not run (service absent or nothing found)", *["–"] * 10]
+    return [
+        label, speed, str(fig.get("truth", "–")),
+        _frac_ci(fig.get("recall"), fig.get("recall_ci")),
+        _frac_ci(fig.get("precision"), fig.get("precision_ci")),
+        f"{_num(fig.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
+        f"{_num(fig.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
+        _num(fig.get("volume_err_pct_mean"), "{:.1f}", " %"),
+        _num(fig.get("area_err_pct_mean"), "{:.1f}", " %"),
+        _num(fig.get("iou_mean")),
+        _pct_of(fig.get("severity_fhwa_agreement")),
+        _num(fig.get("position_err_m_mean"), "{:.2f}", " m"),
+        str(fig.get("duplicates", "–")),
+        str(fig.get("false_positives", "–")),
+    ]  # fmt: skip
+
+
+def accuracy_table(ev: dict[str, Any]) -> list[str]:
+    header = ["pipeline", "mph", "potholes", "recall (95 % CI)", "precision (95 % CI)", "depth error", "volume error",
+              "area error", "IoU", "FHWA agreement", "position error", "duplicates", "false positives"]  # fmt: skip
+    rows: list[list[str]] = []
+    by_speed = ev.get("by_speed") or {}
+    for p, fig in _ordered(ev.get("pipelines") or {}):
+        label = PIPELINE_NAMES.get(p, p)
+        for s in ev.get("speeds_mph") or []:
+            key = f"{float(s):g}"
+            if fig is not None and key in by_speed and p in by_speed[key]:
+                rows.append(_figures_row(label, key, by_speed[key][p]))
+        rows.append(_figures_row(f"**{label}**", "all", fig))
+    return _table(header, rows)
+
+
+def size_table(ev: dict[str, Any]) -> list[str]:
+    header = ["pipeline", "size class", "potholes", "recall (95 % CI)", "depth error", "volume error",
+              "FHWA agreement"]  # fmt: skip
+    rows: list[list[str]] = []
+    for p, classes in _ordered(ev.get("by_size") or {}):
+        for name in SIZE_ORDER:
+            c = classes.get(name)
+            if not c:
+                continue
+            rows.append([
+                PIPELINE_NAMES.get(p, p), name, str(c.get("truth", "–")),
+                _frac_ci(c.get("recall"), c.get("recall_ci")),
+                f"{_num(c.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
+                f"{_num(c.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
+                _num(c.get("volume_err_pct_mean"), "{:.1f}", " %"),
+                _pct_of(c.get("severity_fhwa_agreement")),
+            ])  # fmt: skip
+    return _table(header, rows)
+
+
+def _bench(bench: dict[str, Any], name: str) -> dict[str, Any] | None:
+    for r in bench.get("benchmarks", []):
+        if r.get("name") == name and "error" not in r:
+            return dict(r)
+    return None
+
+
+def _fig(ev: dict[str, Any], pipeline: str) -> dict[str, Any]:
+    return (ev.get("pipelines") or {}).get(pipeline) or {}
+
+
+def published_table(ev: dict[str, Any], bench: dict[str, Any]) -> list[str]:
+    """The three methods' published figures beside what this project measures of its pipeline for each."""
+    fusion, mono, both = _fig(ev, "fusion"), _fig(ev, "mono"), _fig(ev, "both")
+
+    def n(fig: dict[str, Any]) -> str:
+        return f"{fig.get('matched', 0)} of {fig.get('truth', 0)} potholes matched" if fig else "not run"
+
+    pan = (f"fusion: IoU {_num(fusion.get('iou_mean'))}, volume error "
+           f"{_num(fusion.get('volume_err_pct_mean'), '{:.1f}', ' %')} ({n(fusion)})")  # fmt: skip
+    talha = "; ".join(
+        f"{p}: depth error {_num(f.get('depth_err_pct_mean'), '{:.1f}', ' %')}, FHWA agreement "
+        f"{_pct_of(f.get('severity_fhwa_agreement'))} ({n(f)})"
+        for p, f in (("fusion", fusion), ("both", both))
+    )
+    frame = _bench(bench, "mono.service_frame")
+    per_frame = (f"{_num(frame['measured']['median'] * 1e3, '{:.1f}', ' ms')} a frame median, p95 "
+                 f"{_num(frame['measured']['p95'] * 1e3, '{:.1f}', ' ms')} on CPU (`mono.service_frame`)"
+                 if frame and frame.get("unit") == "s" else "`mono.service_frame` not measured")  # fmt: skip
+    suresh = f"mono: {per_frame}; FHWA agreement {_pct_of(mono.get('severity_fhwa_agreement'))} ({n(mono)})"
+    rows = [
+        ["Pan et al. 2024, 3D-profile segmentation", "mean IoU 0.843, mean volume error 4.26 % (6 potholes)", pan],
+        ["Talha et al. 2023, LiDAR-camera fusion", "depth error < 20 %, severity 100 % (16 potholes, 30-50 mph)",
+         talha],
+        ["Suresh Kumar et al., monocular wireframe severity", "24 ms a frame on a GPU (RTX 3060), 42-48 FPS", suresh],
+    ]  # fmt: skip
+    return _table(["method", "published (their data)", "measured here (simulated drives, all speeds)"], rows)
+
+
+def _fmt_value(v: Any, unit: str) -> str:
+    if not isinstance(v, int | float):
+        return "–"
+    if unit == "s":
+        return f"{v * 1e3:.3g} ms" if v < 1 else f"{v:.3g} s"
+    return f"{v:,.0f} {unit}" if abs(v) >= 1000 else f"{v:.4g} {unit}"
+
+
+def bench_table(bench: dict[str, Any]) -> list[str]:
+    rows: list[list[str]] = []
+    for r in bench.get("benchmarks", []):
+        if "error" in r:
+            rows.append([f"`{r['name']}`", "failed", "–", "–", "–", str(r["error"]).replace("|", "/")[:120]])
+            continue
+        unit = str(r.get("unit", "s"))
+        m, b = r["measured"], r["baseline"]
+        rows.append([f"`{r['name']}`", _fmt_value(m["median"], unit), _fmt_value(m["p95"], unit),
+                     _fmt_value(b["median"], unit), _num(r.get("ratio"), "{:.3g}"),
+                     str(r.get("baseline_name", "")).replace("|", "/")])  # fmt: skip
+    return _table(["benchmark", "median", "p95", "baseline median", "ratio", "baseline is"], rows)
+
+
+def cpu_table(bench: dict[str, Any]) -> list[str]:
+    r = _bench(bench, "system.cpu_drive")
+    if r is None:
+        return ["`system.cpu_drive` did not run (see the performance table)."]
+    f = r["figures"]
+    cores = int(f.get("cores", 1))
+    rows: list[list[str]] = []
+    procs: dict[str, Any] = f.get("processes", {})
+    for name, row in sorted(procs.items(), key=lambda kv: (not kv[1].get("in_system"), kv[0])):
+        label = name if row.get("in_system") else f"{name} (not the system)"
+        rows.append([label, _num(row.get("drive_pct"), "{:.1f}", " %"), _num(row.get("idle_pct"), "{:.1f}", " %")])
+    rows.append(["**system total**", _num(f.get("system_drive_pct"), "{:.1f}", " %"),
+                 _num(f.get("system_idle_pct"), "{:.1f}", " %")])  # fmt: skip
+    rows.append([f"**against {cores} cores**", _num(f.get("system_drive_pct_of_all_cores"), "{:.1f}", " %"),
+                 _num(f.get("system_idle_pct") / cores if isinstance(f.get("system_idle_pct"), int | float) else None,
+                      "{:.1f}", " %")])  # fmt: skip
+    d = f.get("drive", {})
+    head = (f"A {d.get('length_m', '?')} m drive at {d.get('speed_mph', '?')} mph ({f.get('drive_s', '?')} s, sensors "
+            f"{', '.join(d.get('sensors', []))}), 1 s windows: median {_num(r['measured']['median'], '{:.1f}', ' %')},"
+            f" p95 {_num(r['measured']['p95'], '{:.1f}', ' %')} of one core; idle ({f.get('idle_s', '?')} s) median "
+            f"{_num(r['baseline']['median'], '{:.1f}', ' %')}.")  # fmt: skip
+    return [head, "", *_table(["process", "driving (% of one core)", "idle (% of one core)"], rows)]
+
+
+def eval_command(ev: dict[str, Any]) -> str:
+    speeds = ",".join(f"{float(s):g}" for s in ev.get("speeds_mph") or [])
+    cmd = f"pothole eval --drives {ev.get('drives_per_speed')} --speeds {speeds}"
+    if ev.get("potholes_per_drive") is not None:
+        cmd += f" --potholes {ev['potholes_per_drive']}"
+    if ev.get("seed"):
+        cmd += f" --seed {ev['seed']}"
+    pipes = list(ev.get("pipelines") or {})
+    if len(pipes) == 1:
+        cmd += f" --pipeline {pipes[0]}"
+    return cmd + " --json"
+
+
+def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty: bool,
+            plots_dir: str | None, plots_present: list[str], eval_path: str = "out/eval.json",
+            bench_path: str = "out/bench.json") -> str:  # fmt: skip
+    """The whole "## Measured" section (ends with a blank line)."""
+    at = f"`{commit}`" if commit else "an unknown commit (not a git checkout)"
+    if dirty:
+        at += " with uncommitted changes"
+    ran_at = [f"the {what} ran at `{c}`" for what, c in (("evaluation", ev.get("commit")),
+                                                           ("benchmarks", bench.get("commit"))) if c and c != commit]
+    if ran_at and commit:
+        at += f" ({'; '.join(ran_at)})"
+    per_speed = (ev.get("drives_per_speed") or 0) * (ev.get("potholes_per_drive") or 0)
+    ecmd = eval_command(ev)
+    if plots_dir:
+        ecmd += f" --plots {plots_dir}"
+    cores = (_bench(bench, "system.cpu_drive") or {}).get("figures", {}).get("cores")
+    lines = [
+        HEADING,
+        "",
+        f"Generated by `tools/measured.py` at commit {at}, from the two commands below"
+        + (f" (this machine: {cores} cores)" if cores else "") + ". Simulated drives (`docs/sim.md`): accuracy "
+        "is scored against the simulator's exact truth; fractions with 95 % Wilson intervals.",
+        "",
+        f"### Accuracy: `{ecmd}`",
+        "",
+        f"{ev.get('drives_per_speed')} random drive(s) per speed, {per_speed or '?'} potholes per speed; sensors "
+        f"rendered: {', '.join(ev.get('rendered') or [])}. Depth error is of the maximum depth; errors are mean "
+        "absolute over matched potholes."
+        + (" **A small run: the full evaluation (`make eval`) has >= 100 potholes per speed.**"
+           if per_speed < FULL_SET_PER_SPEED else ""),
+        "",
+        *accuracy_table(ev),
+        "",
+        "By size class (small < 0.3 m <= medium < 0.75 m <= large, mean plan diameter):",
+        "",
+        *size_table(ev),
+        "",
+        "### Beside the published figures of the three methods",
+        "",
+        *published_table(ev, bench),
+        "",
+        "The papers measured real potholes with their own sensors; these are this project's pipelines on "
+        "simulated drives, so the comparison says how close the implementation comes, not which method is better.",
+        "",
+        "### Performance: `pothole bench --json`",
+        "",
+        "Every registered benchmark with its baseline run in the same process (ratio = measured median / baseline "
+        "median).",
+        "",
+        *bench_table(bench),
+        "",
+        "### Whole-system CPU (`system.cpu_drive`)",
+        "",
+        *cpu_table(bench),
+        "",
+    ]
+    if plots_dir and plots_present:
+        lines += [f"### Plots (`--plots {plots_dir}`)", ""]
+        for name, title in PLOTS:
+            if name in plots_present:
+                lines += [f"![{title}]({plots_dir}/{name})", ""]
+    lines += [
+        "### Regenerate",
+        "",
+        "```sh",
+        f"{ecmd} > {eval_path}",
+        f"pothole bench --json > {bench_path}",
+        f"python -m tools.measured --eval {eval_path} --bench {bench_path} --readme README.md"
+        + (f" --plots {plots_dir}" if plots_dir else ""),
+        "```",
+        "",
+        "`make eval` runs all three on the full set (9 drives of 12 potholes per speed at 30, 40 and 50 mph).",
+        "",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def replace_section(readme: str, new: str) -> str:
+    """``readme`` with its "## Measured" section replaced by ``new`` (or inserted before "## Status", or
+    appended); every other byte kept."""
+    lines = readme.splitlines(keepends=True)
+    start = next((i for i, ln in enumerate(lines) if ln.rstrip() == HEADING), None)
+    if start is None:
+        at = next((i for i, ln in enumerate(lines) if ln.startswith("## Status")), None)
+        if at is None:
+            sep = "" if readme.endswith("\n\n") or not readme else ("\n" if readme.endswith("\n") else "\n\n")
+            return readme + sep + new
+        return "".join(lines[:at]) + new + "".join(lines[at:])
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+    tail = "".join(lines[end:])
+    return "".join(lines[:start]) + (new if tail else new.rstrip("\n") + "\n") + tail
+
+
+def _load(path: str, kind: str, required: tuple[str, ...]) -> dict[str, Any]:
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"{path}: cannot read the {kind} JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: the {kind} JSON must be an object")
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise InputError(f"{path}: not {kind} output: missing key(s) {', '.join(missing)}")
+    return data
+
+
+def _shown(path: str, root: Path) -> str:
+    """``path`` as the regenerate commands show it: relative to the README's folder when inside it."""
+    p = Path(path).resolve()
+    return str(p.relative_to(root)) if p.is_relative_to(root) else path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.measured", description=__doc__.split("\n")[0])
+    ap.add_argument("--eval", required=True, help="output of `pothole eval --drives ... --json`")
+    ap.add_argument("--bench", required=True, help="output of `pothole bench --json`")
+    ap.add_argument("--readme", default=str(ROOT / "README.md"), help="the README to update (default: the repo's)")
+    ap.add_argument("--plots", default=None, help="the plots folder, relative to the README (`eval --plots`)")
+    ap.add_argument("--commit", default=None, help="the commit to name (default: git rev-parse --short HEAD)")
+    ap.add_argument("--stdout", action="store_true", help="print the section instead of writing the README")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        ev = _load(args.eval, "eval", ("speeds_mph", "drives_per_speed", "rendered", "pipelines", "drives"))
+        bench = _load(args.bench, "bench", ("benchmarks",))
+    except InputError as e:
+        log.error("%s", e)
+        return 2
+    readme = Path(args.readme)
+    root = readme.resolve().parent
+    commit = args.commit or git_commit(root)
+    plots_present = sorted(p.name for p in (root / args.plots).glob("*.png")) if args.plots else []
+    text = section(ev, bench, commit, False if args.commit else git_dirty(root), args.plots, plots_present,
+                   _shown(args.eval, root), _shown(args.bench, root))
+    if args.stdout:
+        sys.stdout.write(text)
+        return 0
+    try:
+        old = readme.read_text(encoding="utf-8")
+    except OSError as e:
+        log.error("%s: cannot read the README: %s", readme, e)
+        return 2
+    readme.write_text(replace_section(old, text), encoding="utf-8")
+    log.info("%s: wrote the Measured section (commit %s)", readme, commit)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
