@@ -12,7 +12,7 @@ from typing import Any
 
 from edge.cli.common import CliError, config_from, fail
 from edge.queue import Queue, QueueError
-from edge.queue.store import StoredPothole
+from edge.queue.store import MEASUREMENT_FIELDS, StoredPothole
 
 FIELDS = (
     "uuid",
@@ -21,15 +21,7 @@ FIELDS = (
     "lat_deg",
     "lon_deg",
     "position_sigma_m",
-    "depth_max_m",
-    "depth_mean_m",
-    "area_m2",
-    "volume_m3",
-    "length_m",
-    "width_m",
-    "severity_fhwa",
-    "severity_astm",
-    "score",
+    *MEASUREMENT_FIELDS,
     "observations",
     "passes_seen",
     "passes_not_seen",

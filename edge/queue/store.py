@@ -110,6 +110,20 @@ class StoreResult:
     status: str
 
 
+# the measurements of a pothole record, in column order (the tracker, the exports and the sync use this list)
+MEASUREMENT_FIELDS: tuple[str, ...] = (
+    "depth_max_m",
+    "depth_mean_m",
+    "area_m2",
+    "volume_m3",
+    "length_m",
+    "width_m",
+    "severity_fhwa",
+    "severity_astm",
+    "score",
+)
+
+
 @dataclass
 class StoredPothole:
     uuid: str

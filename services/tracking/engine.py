@@ -18,7 +18,7 @@ from edge.config.schema import TrackerConfig
 from edge.health import HealthTracker
 from edge.messages import Alert, GnssFix, Observation, Pothole, TimeStatus, VehicleSpeed
 from edge.queue import DriveTrack, ObservationRow, PotholeRecord, Provenance, Queue, QueueError, QueueFullError
-from edge.queue.store import StoredPothole
+from edge.queue.store import MEASUREMENT_FIELDS, StoredPothole
 from services.tracking.alerts import AlertSpec, known_pothole_alert, new_pothole_alert
 from services.tracking.associate import Associator, Track
 from services.tracking.fuse import SEVERITY_RANK, Fused, fuse, merge_position, observation_severity
@@ -398,17 +398,7 @@ class TrackerEngine:
             outline_enu_m=[[round(float(e - f.east_m), 3), round(float(n - f.north_m), 3)] for e, n in track.hull],
         )
         if known is not None:  # a field this pass did not measure keeps its stored value
-            for name in (
-                "depth_max_m",
-                "depth_mean_m",
-                "area_m2",
-                "volume_m3",
-                "length_m",
-                "width_m",
-                "severity_fhwa",
-                "severity_astm",
-                "score",
-            ):
+            for name in MEASUREMENT_FIELDS:
                 if getattr(rec, name) is None:
                     setattr(rec, name, getattr(known.pothole, name))
         rows = []

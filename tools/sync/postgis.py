@@ -18,6 +18,7 @@ from psycopg import errors as pgerrors
 from psycopg.conninfo import conninfo_to_dict
 from psycopg.types.json import Jsonb
 
+from edge.queue.store import MEASUREMENT_FIELDS
 from tools.sync import pg_merge, pg_schema
 from tools.sync.records import Report, Track
 from tools.sync.target import Target, TargetError
@@ -31,15 +32,7 @@ _STAGE_COLUMNS = (
     "lon",
     "lat",
     "position_sigma_m",
-    "depth_max_m",
-    "depth_mean_m",
-    "area_m2",
-    "volume_m3",
-    "length_m",
-    "width_m",
-    "severity_fhwa",
-    "severity_astm",
-    "score",
+    *MEASUREMENT_FIELDS,
     "status",
     "observations",
     "passes_seen",
