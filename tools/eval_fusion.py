@@ -17,6 +17,7 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -24,8 +25,9 @@ from typing import Any
 import numpy as np
 
 from edge.config import load_config
+from edge.messages import GnssFix, LidarScan, VehicleSpeed
 from services.fusion_pipeline.pipeline import FusionPipeline
-from tools.fusion_sim import SimDrive
+from tools.fusion_sim import SimDrive, SimStep
 from tools.sim import matcher, truth
 from tools.sim.scenario import random_scenario
 
@@ -34,9 +36,38 @@ SIM_VEHICLE = ROOT / "edge" / "data" / "sim-vehicle.toml"
 log = logging.getLogger("tools.eval_fusion")
 
 
+def cached_steps(drive: SimDrive, cache: str | None) -> Iterator[SimStep]:
+    """The drive's steps, rendered once and kept in ``cache`` (a folder; msgpack of the messages) when given,
+    keyed by the scenario and the simulator code, so iterations on the pipeline skip the rendering."""
+    if not cache:
+        yield from drive.steps()
+        return
+    import hashlib
+
+    import msgspec
+
+    from edge.config import to_toml
+
+    code = b"".join(p.read_bytes() for p in sorted((ROOT / "tools" / "sim").glob("*.py")))
+    code += (ROOT / "tools" / "fusion_sim.py").read_bytes()
+    key = hashlib.sha256(repr(drive.scenario).encode() + to_toml(drive.cfg).encode() + code).hexdigest()[:16]
+    path = Path(cache) / f"{drive.scenario.name}-{key}.msgpack"
+    fmt = list[tuple[LidarScan, list[VehicleSpeed], list[GnssFix], float]]
+    if path.exists():
+        for scan, speeds, fixes, t in msgspec.msgpack.decode(path.read_bytes(), type=fmt):
+            yield SimStep(scan, speeds, fixes, t)
+        return
+    steps = list(drive.steps())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(msgspec.msgpack.encode([(s.scan, s.speeds, s.fixes, s.t_s) for s in steps]))
+    tmp.replace(path)
+    yield from steps
+
+
 def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, config: str | None = None,
-              drop_packets: float = 0.0,
-              speed_dropout: tuple[float, float] | None = None) -> dict[str, Any]:  # fmt: skip
+              drop_packets: float = 0.0, speed_dropout: tuple[float, float] | None = None,
+              cache: str | None = None) -> dict[str, Any]:  # fmt: skip
     """One drive through the pipeline; returns the truth, the found list and timings."""
     cfg = load_config(config or str(SIM_VEHICLE))
     sc = random_scenario(potholes, seed, speed, length_m=length_m)
@@ -47,7 +78,7 @@ def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, co
     provisional = 0
     times: list[float] = []
     t0 = time.perf_counter()
-    for step in drive.steps():
+    for step in cached_steps(drive, cache):
         for s in step.speeds:
             t = (s.stamp_ns - drive.start_ns) / 1e9
             if speed_dropout is not None and speed_dropout[0] <= t < speed_dropout[1]:
@@ -161,13 +192,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drop-packets", type=float, default=0.0)
     ap.add_argument("--speed-dropout", default=None, help="A:B drive seconds without CAN speed")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--cache", default=None, help="keep the rendered sweeps in this folder (iterations)")
     ap.add_argument("--dump", default=None, help="write per-drive truth and found lists into this folder")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
     speeds = [float(s) for s in args.speeds.split(",") if s]
     dropout = tuple(float(v) for v in args.speed_dropout.split(":")) if args.speed_dropout else None
-    jobs = [(args.seed * 1000 + i, sp, args.potholes, args.length_m, args.config, args.drop_packets, dropout)
-            for sp in speeds for i in range(args.drives)]  # fmt: skip
+    jobs = [(args.seed * 1000 + i, sp, args.potholes, args.length_m, args.config, args.drop_packets, dropout,
+             args.cache) for sp in speeds for i in range(args.drives)]  # fmt: skip
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as ex:
             results = list(ex.map(_job, jobs))

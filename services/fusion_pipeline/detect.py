@@ -26,6 +26,7 @@ from edge.geometry.plane import Plane
 from edge.geometry.profile import PotholeMeasurement, ProfileConfig, measure_grid
 from edge.severity import astm_severity, fhwa_severity
 from services.fusion_pipeline.background import BackgroundConfig, road_surface
+from services.fusion_pipeline.floor import FloorConfig, extend_hidden, filled_volume, fit_floor, floor_depth
 from services.fusion_pipeline.local_map import Window
 
 FLAT = Plane(normal=np.array([0.0, 0.0, 1.0]), offset=0.0)
@@ -34,6 +35,10 @@ FLAT = Plane(normal=np.array([0.0, 0.0, 1.0]), offset=0.0)
 @dataclass(frozen=True)
 class DetectConfig:
     min_depth_m: float = 0.012
+    # recesses shallower than this are not reported: at the lane edge a drain's 20 mm grate, covers, joints and
+    # noise read 10-22 mm deep and cannot be told from a shallow pothole by shape on 1-6 points per cell; the
+    # potholes lost (< ~22 mm deep) are below the goal class (>= 25 mm)
+    report_depth_m: float = 0.022
     seed_depth_m: float = 0.010
     min_cells: int = 6
     min_width_m: float = 0.10  # joints and cracks are narrower
@@ -47,6 +52,8 @@ class DetectConfig:
     # regions left out) over its depth under the sliding road fit; the foot of a speed hump (the fit lifted by
     # the hump) reads ~0
     min_below_low: float = 0.4
+    fitted_floor: bool = True  # occlusion-aware depth and volume (:mod:`.floor`)
+    floor: FloorConfig = field(default_factory=FloorConfig)
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
 
 
@@ -91,17 +98,22 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     kernel = np.ones((3, 3), np.uint8)
     low = lower_road(win, [p.mask for p in res.potholes], bg, cfg) if res.potholes else None
     for p in res.potholes:
+        region = p.mask  # as grown (the coverage, the fill and the window-edge test are judged on it)
+        fill = p.area_m2 / max(p.length_m * p.width_m, 1e-9)
+        coverage = float(np.count_nonzero(region & obs)) / max(p.n_cells, 1)
+        if cfg.fitted_floor:
+            p = floor_measured(p, res.depth, obs, count, win.step, cfg.floor)
         if cfg.rim_correction:
             p = rim_corrected(p, res.depth, win.step, kernel)
-        rows = np.flatnonzero(p.mask.any(axis=1))
-        cols = np.flatnonzero(p.mask.any(axis=0))
+        rows = np.flatnonzero(region.any(axis=1))
+        cols = np.flatnonzero(region.any(axis=0))
         edge = rows[0] == 0 or cols[0] == 0 or rows[-1] == m_rows - 1 or cols[-1] == n_cols - 1
-        coverage = float(np.count_nonzero(p.mask & obs)) / max(p.n_cells, 1)
         d = Detection(p, float(p.centroid_xyz[0]), float(p.centroid_xyz[1]), p.outline_xyz[:, :2].copy(),
                       coverage, res.sigma_cell_m, bool(edge))  # fmt: skip
-        fill = p.area_m2 / max(p.length_m * p.width_m, 1e-9)
         if p.depth_max_m < cfg.min_depth_m:
             d.reason = f"depth {p.depth_max_m * 1000:.1f} mm < {cfg.min_depth_m * 1000:.0f} mm"
+        elif p.depth_max_m < cfg.report_depth_m:
+            d.reason = f"shallow {p.depth_max_m * 1000:.1f} mm < {cfg.report_depth_m * 1000:.0f} mm (drain, cover)"
         elif p.width_m < cfg.min_width_m:
             d.reason = f"width {p.width_m:.2f} m < {cfg.min_width_m:.2f} m (joint or crack)"
         elif p.length_m > cfg.max_length_m:
@@ -114,6 +126,33 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
             d.reason = f"below-road {below:.2f} < {cfg.min_below_low:.2f} (not below the road around it: a hump's foot)"
         (rej if d.reason else acc).append(d)
     return acc, rej
+
+
+def floor_measured(p: PotholeMeasurement, depth: np.ndarray, obs: np.ndarray, count: np.ndarray, step: float,
+                   cfg: FloorConfig) -> PotholeMeasurement:  # fmt: skip
+    """The region's depth, area and volume with its hidden part (:mod:`.floor`): the region extended into the
+    unobserved cells inside the ellipse of its certain outline, the bowl profile fitted to its observed cells."""
+    rows = np.flatnonzero(p.mask.any(axis=1))
+    cols = np.flatnonzero(p.mask.any(axis=0))
+    h, w = p.mask.shape
+    mg = cfg.margin_cells
+    sl = (slice(max(int(rows[0]) - mg, 0), min(int(rows[-1]) + 1 + mg, h)),
+          slice(max(int(cols[0]) - mg, 0), min(int(cols[-1]) + 1 + mg, w)))  # fmt: skip
+    mk, dp, ob, ct = p.mask[sl], depth[sl], obs[sl], count[sl]
+    ext = extend_hidden(mk, ob, cfg.max_growth) if cfg.extend_hidden else mk
+    extra = ext & ~mk
+    fit = fit_floor(ext, dp, ob, ct, cfg)
+    dmax = floor_depth(p.depth_max_m, fit)
+    vol = filled_volume(ext, np.where(extra, 0.0, dp), ob, fit, step)
+    n_extra = int(np.count_nonzero(extra))
+    area = p.area_m2 + n_extra * step * step
+    mask = p.mask
+    if n_extra:
+        mask = p.mask.copy()
+        mask[sl] = ext
+    return replace(p, mask=mask, n_cells=p.n_cells + n_extra, area_m2=area, depth_max_m=dmax, volume_m3=vol,
+                   depth_mean_m=vol / area if area > 0 else 0.0, severity_fhwa=fhwa_severity(max(dmax, 0.0), p.width_m),
+                   severity_astm=astm_severity(max(dmax, 0.0), 0.5 * (p.length_m + p.width_m)))  # fmt: skip
 
 
 LOW_ROAD = BackgroundConfig(box_m=2.6, passes=4, below_m=0.05, above_m=0.004)
