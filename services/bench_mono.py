@@ -9,9 +9,11 @@ import numpy as np
 from edge.bench.registry import BenchReport, constant, measure, register
 from edge.config.schema import MonoConfig
 
+DIPS_XY = ((7.3, -0.8), (9.3, 0.6), (11.3, -0.2))  # in the earlier frame: 6, 8 and 10 m ahead in the current
+
 
 def _frames() -> tuple[np.ndarray, np.ndarray, Any]:
-    """Two synthetic 1280x720 road frames with a dip: a textured plane moving 1.3 m (30 mph, gap 3)."""
+    """Two synthetic 1280x720 road frames with three dips: a textured plane moving 1.3 m (30 mph, gap 3)."""
     from edge.config import load_config, shipped_config_path
     from services.mono_pipeline.camera_model import CameraModel
     from services.mono_pipeline.motion import PlanarMotion
@@ -26,8 +28,18 @@ def _frames() -> tuple[np.ndarray, np.ndarray, Any]:
     mo = PlanarMotion.from_speed(13.4, 0.0, 0.1)
     vv, uu = np.mgrid[0:720, 0:1280].astype(np.float64)
 
+    def dip(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Depth (m, positive down) of three 0.5 m potholes 50 mm deep at 6, 8 and 10 m (earlier frame's x)."""
+        out = np.zeros_like(x)
+        for cx, cy in DIPS_XY:
+            rho = np.hypot(x - cx, y - cy) / 0.25
+            out = np.maximum(out, np.where(rho < 1, 0.05 * (1 - np.minimum(rho, 1) ** 6), 0.0))
+        return out
+
     def render(shift_m: float) -> np.ndarray:
         g = cam.ground(uu.ravel(), vv.ravel(), 0.0)
+        for _ in range(3):  # where each ray meets the dipped road (fixed point: the dips are shallow)
+            g = cam.ground(uu.ravel(), vv.ravel(), -dip(np.nan_to_num(g[:, 0] + shift_m), np.nan_to_num(g[:, 1])))
         x = np.nan_to_num(g[:, 0] + shift_m, nan=0.0)
         y = np.nan_to_num(g[:, 1], nan=0.0)
         mx = np.mod(x / 0.005, 1024).astype(np.float32).reshape(720, 1280)
@@ -87,15 +99,17 @@ def bench_service_frame() -> BenchReport:
     pipe = MonoPipeline(MonoConfig(), cam_cfg)
     bgr_prev, bgr_cur = cv2.cvtColor(prev, cv2.COLOR_GRAY2BGR), cv2.cvtColor(cur, cv2.COLOR_GRAY2BGR)
     state = {"t": 10**18}
+    rois: list[int] = []
 
     def frame() -> None:
         t = state["t"]
         pipe.push_speed(t, 13.4, 0.0)
         pipe.remember(bgr_prev, t - 100_000_000)
-        pipe.process(bgr_cur, t)
+        rois.append(pipe.process(bgr_cur, t).rois)
         state["t"] = t + 1_000_000_000
 
     st = measure(frame, 10, warmup=1)
-    return BenchReport("mono.service_frame", "one 1280x720 frame, no detector: band candidates + ROIs + tracks",
-                       st, "the 66.7 ms frame budget of 15 FPS (brief)", constant(1 / 15),
-                       figures={"fps": 1.0 / st.median})  # fmt: skip
+    return BenchReport("mono.service_frame", "one 1280x720 frame, no detector: band search (every frame) + ROIs "
+                       "(three potholes 6-10 m ahead) + tracks", st, "the 66.7 ms frame budget of 15 FPS (brief)",
+                       constant(1 / 15),
+                       figures={"fps": 1.0 / st.median, "rois_per_frame": float(np.mean(rois))})  # fmt: skip

@@ -51,6 +51,8 @@ class MonoService:
         self.method = f"wireframe-{cfg.mono.depth}"
         self.ms: list[float] = []
         self._last_status = 0.0
+        self.last_frame_seq: int | None = None
+        self.last_clock = "host"
 
     def drain_side_inputs(self) -> None:
         for sub in self.speeds:
@@ -77,6 +79,7 @@ class MonoService:
 
     def handle(self, frame: CameraFrame) -> None:
         self.proc.health.input("frames")
+        self.last_clock = frame.clock
         try:
             img = frame_image(frame)
         except (FrameError, ValueError) as exc:
@@ -121,6 +124,7 @@ class MonoService:
             got = self.frames.recv(timeout=RECV_TIMEOUT_S)
             if got is not None:
                 newer = [r.msg for r in self.frames.drain()]
+                self.count_skipped([got.msg, *newer])
                 for older in [got.msg, *newer][:-1]:  # not processed (busy) but kept as earlier frames
                     try:
                         self.pipe.remember(frame_image(older), older.stamp_ns)
@@ -135,6 +139,27 @@ class MonoService:
                     self.proc.health.error("decode", sub.last_error, sub.decode_errors)
                     sub.decode_errors = 0
             self.update_status()
+        self.publish_open_tracks()
+
+    def count_skipped(self, frames: list[CameraFrame]) -> None:
+        """Frames the driver sent that never reached the pipeline (latest-wins dropped them while it was busy):
+        gaps in the frame sequence numbers, counted as the input ``frames_skipped``."""
+        for f in frames:
+            if self.last_frame_seq is not None and f.seq > self.last_frame_seq + 1:
+                self.proc.health.input("frames_skipped", f.seq - self.last_frame_seq - 1)
+            self.last_frame_seq = f.seq
+
+    def publish_open_tracks(self) -> None:
+        """At the end (SIGTERM): every track still open goes out final (the tracker stores on final)."""
+        n = 0
+        for track, status in self.pipe.flush():
+            ob = to_observation(track, status, seq=self.seq, source=PROCESS_NAME, clock=self.last_clock,
+                                recv_mono_ns=time.monotonic_ns(), method=self.method)  # fmt: skip
+            self.pub.put(ob)
+            self.seq += 1
+            n += 1
+            self.proc.health.output("observations_final")
+        log.info("mono stopping: %d open tracks published final", n)
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:

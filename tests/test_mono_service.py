@@ -81,9 +81,13 @@ def test_service_publishes_observations_from_the_camera_driver(tmp_path: Path) -
     finally:
         stop.set()
         th.join(1)
-        rc = mono.stop()
+        rc = mono.stop()  # SIGTERM: the track still open (the pothole is still ahead) goes out final
+        tail = [r.msg for r in collect(obs, 20, timeout=2.0)]
         bus.close()
     assert got, f"no observation\nmono log:\n{mono.log()[-3000:]}"
+    finals = [x for x in got + tail if x.status == "final"]
+    assert len(finals) == 1 and finals[0].track_id == got[0].track_id, f"{[(x.status, x.track_id) for x in got + tail]}"
+    assert "mono stopping: 1 open tracks published final" in mono.log()
     o = got[-1]
     assert o.pipeline == "mono" and o.depth_kind == "metric" and o.method == "wireframe-motion"
     assert o.depth_max_m is not None and 0.03 < o.depth_max_m < 0.07

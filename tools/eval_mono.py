@@ -1,15 +1,16 @@
 """In-process evaluation of the camera-only pipeline on simulated drives (no processes, no bus).
 
 For each speed and drive: a random scenario (tools/sim/scenario.py), and for each pothole and distractor only
-the frames around it (the current frames when it is ``--distances`` metres ahead of the rear axle, and the
-earlier frame motion depth pairs each with), rendered by tools/sim/camera.py and cached as PNG under --cache.
-Features closer than 4 m along the road share one run. The pure pipeline (services/mono_pipeline) runs with the
-true speed and yaw rate; final observations go to the world with the true trajectory and are matched with
+the frames around it (every frame from when it is ``--from-m`` metres ahead of the rear axle until it is
+``--to-m`` ahead), rendered by tools/sim/camera.py and cached as PNG under --cache. Features whose runs
+overlap share one run. The pure pipeline (services/mono_pipeline) processes every ``--stride``-th frame (the
+others are only kept as earlier frames, as the service does when it runs at fps / stride) with the true speed
+and yaw rate; final observations go to the world with the true trajectory and are matched with
 tools.sim.matcher. Prints a JSON report: per speed the matcher's figures plus depth error, Spearman rank
 agreement between score and true depth (with a Fisher-z interval), and the camera-only recall of the targets
 (>= 25 mm deep, >= 150 mm across).
 
-    python -m tools.eval_mono --speeds 30,40,50 --potholes 100 --drives 4 [--cache /tmp/mono-eval]
+    python -m tools.eval_mono --speeds 30,40,50 --potholes 100 --drives 4 [--stride 2] [--cache /tmp/mono-eval]
 """
 
 from __future__ import annotations
@@ -40,15 +41,11 @@ from tools.sim.vehicle import Trajectory
 START_NS = 1_700_000_000_000_000_000
 
 
-def frames_for(traj: Trajectory, s_m: float, distances: list[float], fps: float, gap: int, n_max: int) -> list[int]:
-    out: set[int] = set()
-    for d in distances:
-        t = float(np.interp(s_m - d, traj.s, traj.t))
-        k = round(t * fps)
-        for kk in (k - gap, k):
-            if 0 <= kk < n_max:
-                out.add(kk)
-    return sorted(out)
+def frames_for(traj: Trajectory, s_m: float, from_m: float, to_m: float, fps: float, n_max: int) -> range:
+    """Every frame from when the feature is from_m ahead of the rear axle until it is to_m ahead."""
+    k0 = round(float(np.interp(s_m - from_m, traj.s, traj.t)) * fps)
+    k1 = round(float(np.interp(s_m - to_m, traj.s, traj.t)) * fps)
+    return range(max(0, k0), min(n_max, k1 + 1))
 
 
 def spearman_ci(x: list[float], y: list[float]) -> tuple[float | None, list[float] | None]:
@@ -62,7 +59,7 @@ def spearman_ci(x: list[float], y: list[float]) -> tuple[float | None, list[floa
     return r, [math.tanh(z - h), math.tanh(z + h)]
 
 
-def run_drive(mph: float, n: int, seed: int, distances: list[float], cache: Path,
+def run_drive(mph: float, n: int, seed: int, span_m: tuple[float, float], stride: int, cache: Path,
               cfg_path: Path | None) -> dict[str, Any]:  # fmt: skip
     cfg = load_config(cfg_path or shipped_config_path())
     cam_cfg = cfg.camera[cfg.mono.camera]
@@ -74,13 +71,10 @@ def run_drive(mph: float, n: int, seed: int, distances: list[float], cache: Path
     tr = sim_truth.build(surf)
     fps = cam_cfg.fps
     pipe0 = MonoPipeline(cfg.mono, cam_cfg)
-    from services.mono_pipeline.depth_motion import frame_gap
-
-    gap = frame_gap(mph * 0.44704, fps, cfg.mono.baseline_m, cfg.mono.max_gap_frames)
     feats = sorted([p.s_m for p in sc.potholes] + [d.s_m for d in sc.distractors])
     groups: list[list[float]] = []
     for s in feats:
-        if groups and s - groups[-1][-1] < 4.0:
+        if groups and s - groups[-1][-1] < span_m[0] - span_m[1] + 1.0:  # overlapping runs: one run
             groups[-1].append(s)
         else:
             groups.append([s])
@@ -92,7 +86,7 @@ def run_drive(mph: float, n: int, seed: int, distances: list[float], cache: Path
     t_pipe = 0.0
     n_proc = 0
     for g in groups:
-        ks = sorted({k for s in g for k in frames_for(traj, s, distances, fps, gap, sim.n_frames())})
+        ks = sorted({k for s in g for k in frames_for(traj, s, span_m[0], span_m[1], fps, sim.n_frames())})
         pipe = MonoPipeline(cfg.mono, cam_cfg, pipe0.source)
         finals = []
         for k in ks:
@@ -108,6 +102,9 @@ def run_drive(mph: float, n: int, seed: int, distances: list[float], cache: Path
             pose = traj.pose(t)
             stamp = START_NS + round(t * 1e9)
             pipe.push_speed(stamp, float(pose.speed[0]), float(pose.yaw_rate[0]))
+            if (k - ks[0]) % stride:  # the service at fps / stride: the frames between are earlier frames only
+                pipe.remember(img, stamp)
+                continue
             t0 = time.perf_counter()
             res = pipe.process(img, stamp)
             t_pipe += time.perf_counter() - t0
@@ -156,18 +153,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--potholes", type=int, default=100, help="potholes per speed (split over --drives)")
     ap.add_argument("--drives", type=int, default=4)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--distances", default="7.0,6.0,5.2", help="metres ahead of the rear axle of the current frames")
+    ap.add_argument("--from-m", type=float, default=13.0, help="frames from when a feature is this far ahead ...")
+    ap.add_argument("--to-m", type=float, default=3.5, help="... until it is this far ahead of the rear axle")
+    ap.add_argument("--stride", type=int, default=2, help="process every n-th frame (2: 15 FPS of a 30 FPS camera)")
     ap.add_argument("--cache", default="/tmp/mono-eval")
     ap.add_argument("--config", default=None)
     args = ap.parse_args(argv)
     speeds = [float(x) for x in args.speeds.split(",")]
-    distances = [float(x) for x in args.distances.split(",")]
     per_drive = max(1, math.ceil(args.potholes / args.drives))
     report: dict[str, Any] = {"speeds_mph": speeds, "potholes_per_speed": per_drive * args.drives,
-                              "distances_m": distances, "per_speed": {}}  # fmt: skip
+                              "span_m": [args.from_m, args.to_m], "stride": args.stride,
+                              "per_speed": {}}  # fmt: skip
     for mph in speeds:
-        drives = [run_drive(mph, per_drive, args.seed + 1000 * d, distances, Path(args.cache),
-                            Path(args.config) if args.config else None) for d in range(args.drives)]  # fmt: skip
+        drives = [run_drive(mph, per_drive, args.seed + 1000 * d, (args.from_m, args.to_m), args.stride,
+                            Path(args.cache), Path(args.config) if args.config else None)
+                  for d in range(args.drives)]  # fmt: skip
         fig = summarise([d["result"] for d in drives])
         sp = [x for d in drives for x in score_pairs(d)]
         rho, rho_ci = spearman_ci([a for a, _ in sp], [b for _, b in sp])

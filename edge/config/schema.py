@@ -201,12 +201,12 @@ class MonoConfig(Section):
     candidate_min_size_m: float = 0.15
     candidate_every_k: int = 1  # band search on every k-th processed frame (tracks are measured on every one)
     candidate_min_z: float = 3.5  # accumulated depth over its standard error
-    candidate_paint_dn: float = 25.0  # white top-hat (grey levels) above which a pixel is paint, not evidence
+    candidate_paint_dn: float = 40.0  # brighter than the local median by this (grey levels): paint, not evidence
     max_rois: int = 3
     min_depth_m: float = 0.012  # a region shallower than this is not reported
     # tracks across frames (one pothole, one track_id)
     gate_m: float = 0.6
-    min_hits: int = 3  # measurements of a track before it is published (in at least half its frames)
+    min_hits: int = 2  # measurements of a track before it is published (in at least half its frames)
     max_missed_frames: int = 8
     evidence_jpeg_quality: int = 80
     onnx_output: Literal["depth", "disparity"] = "disparity"  # what the relative-depth model outputs

@@ -16,6 +16,32 @@ from services.mono_pipeline.metric import ground_region, measure
 from services.mono_pipeline.severity_score import outer_contour, region_mask, severity
 
 MAX_PLAUSIBLE_DEPTH_M = 0.25  # deeper than this is a failed flow, not a pothole
+MIN_WIDTH_M = 0.09  # a region narrower than this on the road is a flow spike (the targets are >= 150 mm)
+
+
+def metric_region(depth: np.ndarray, valid: np.ndarray, level: float, floor_m: float) -> np.ndarray:
+    """The pothole region grown on the metric depth map: the connected part, holding the deepest cell of the
+    lightly smoothed depth, where the depth exceeds max(level x its robust maximum, floor_m) (the noise floor).
+    Smoothing first keeps one spike from being the region's seed; the threshold relative to the robust
+    maximum follows the steep rim of a pothole rather than a fixed fraction of a noisy peak."""
+    d = np.where(valid, depth, 0.0).astype(np.float32)
+    ds = np.asarray(cv2.GaussianBlur(d, (5, 5), 1.0), dtype=np.float32)
+    if not valid.any():
+        return np.zeros(depth.shape, bool)
+    top = float(np.percentile(ds[valid], 99.5))
+    if top <= floor_m:
+        return np.zeros(depth.shape, bool)
+    m = (ds > max(level * top, floor_m)) & valid
+    if not m.any():
+        return m
+    n, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+    iy, ix = np.unravel_index(int(np.argmax(np.where(m, ds, -1.0))), ds.shape)
+    region = np.asarray(labels == labels[iy, ix]) if n > 1 else m
+    # fill holes (flow dropouts inside the pothole)
+    filled = region.astype(np.uint8)
+    contours, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
+    return np.asarray(filled.astype(bool) & valid)
 
 
 @dataclass
@@ -84,7 +110,10 @@ def analyse(patch: DepthPatch, cam: CameraModel, cfg: MonoConfig, stamp_ns: int,
     inner = np.zeros(depth.shape, bool)
     x0, y0, x1, y1 = p.inner
     inner[y0:y1, x0:x1] = True
-    region = region_mask(np.where(inner, zr, 0.0), valid & inner, cfg.region_level)
+    if metric:
+        region = metric_region(depth, valid & inner, cfg.region_level, max(cfg.min_depth_m, 3.0 * p.plane_rms))
+    else:
+        region = region_mask(np.where(inner, zr, 0.0), valid & inner, cfg.region_level)
     if np.count_nonzero(region) < 4:
         return None
     contour = outer_contour(region).astype(np.float64)
@@ -92,7 +121,7 @@ def analyse(patch: DepthPatch, cam: CameraModel, cfg: MonoConfig, stamp_ns: int,
     cu = p.box[0] + (contour[:, 0] + 0.5) / p.scale - 0.5
     cv_ = p.box[1] + (contour[:, 1] + 0.5) / p.scale - 0.5
     g = ground_region(cam, np.column_stack([cu, cv_]))
-    if g is None or g.area_m2 <= 0 or not 0.0 < g.centroid_m[0] < 30.0:
+    if g is None or g.area_m2 <= 0 or not 0.0 < g.centroid_m[0] < 30.0 or g.width_m < MIN_WIDTH_M:
         return None
     dmax = dmean = vol = None
     fhwa = None

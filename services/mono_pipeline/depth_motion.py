@@ -18,10 +18,17 @@ import cv2
 import numpy as np
 
 from services.mono_pipeline.camera_model import CameraModel
-from services.mono_pipeline.depth_source import Box, DepthError, DepthKind, DepthPatch, FramePair, fit_plane_ring
-from services.mono_pipeline.motion import HomographyError, apply_h, road_homography
-
-H_EPS_M = 0.01
+from services.mono_pipeline.depth_source import (
+    Box,
+    DepthError,
+    DepthKind,
+    DepthPatch,
+    FramePair,
+    fit_plane_ring,
+    ring_sample,
+    robust_plane,
+)
+from services.mono_pipeline.triangulate import Heights, heights, plane_parallax
 
 
 def frame_gap(speed_mps: float, fps: float, baseline_m: float, max_gap: int) -> int:
@@ -57,30 +64,14 @@ def remove_ring_affine(flow: np.ndarray, inner: Box) -> np.ndarray:
     """Subtract the affine flow fitted (robustly) on the ring outside ``inner``: what the body's unknown pitch,
     roll and heave between the frames add to the road's residual motion."""
     h, w = flow.shape[:2]
-    ring = np.ones((h, w), bool)
-    x0, y0, x1, y1 = inner
-    ring[y0:y1, x0:x1] = False
-    if np.count_nonzero(ring) < 12:
-        ring[:] = True
-    yy, xx = np.mgrid[0:h, 0:w]
-    step = max(1, int(math.sqrt(np.count_nonzero(ring) / 2000)))
-    sel = ring[::step, ::step].ravel()
-    a_all = np.column_stack([np.ones(xx.size), xx.ravel() / w, yy.ravel() / h])
-    a = np.column_stack([np.ones(sel.size), (xx[::step, ::step].ravel() / w), (yy[::step, ::step].ravel() / h)])[sel]
-    out = flow.astype(np.float64)
+    ii, jj = ring_sample((h, w), inner, None, 2000)
+    out = np.array(flow, dtype=np.float32, copy=True)
+    rows = np.arange(h, dtype=np.float32)[:, None]
+    cols = np.arange(w, dtype=np.float32)[None, :]
     for c in range(2):
-        z = flow[::step, ::step, c].ravel()[sel].astype(np.float64)
-        keep = np.ones(z.size, bool)
-        coef = np.zeros(3)
-        for _ in range(3):
-            coef, *_ = np.linalg.lstsq(a[keep], z[keep], rcond=None)
-            r = z - a @ coef
-            mad = float(np.median(np.abs(r[keep]))) * 1.4826 + 1e-6
-            keep = np.abs(r) < 3.0 * mad
-            if np.count_nonzero(keep) < 6:
-                break
-        out[:, :, c] -= (a_all @ coef).reshape(h, w)
-    return out.astype(np.float32)
+        coef, _ = robust_plane(jj, ii, flow[ii, jj, c], k_mad=3.0)
+        out[:, :, c] -= (np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows)
+    return out
 
 
 class MotionDepth:
@@ -99,62 +90,64 @@ class MotionDepth:
         horizon = cam.project(cam.centre_v[None, :] + np.array([[1000.0, 0.0, 0.0]]))[0, 1]
         self.top = int(max(0.0, horizon + horizon_margin_px)) if math.isfinite(horizon) else 0
 
-    def patch(self, pair: FramePair, box: Box, scale: float | None = None, ring: bool = True) -> DepthPatch:
-        """Depth over ``box`` grown by the ring (ring=False: the box itself, the plane fitted on all of it)."""
+    def residual_heights(self, pair: FramePair, crop: Box, scale: float, inner_box: Box | None, *,
+                         with_sensitivity: bool = False, margin_px: float = 0.0,
+                         ) -> tuple[Heights, Box, float]:  # fmt: skip
+        """Heights above the road plane over ``crop`` (frame pixels) sampled at ``scale`` cells per pixel: the
+        earlier frame warped onto the crop by the road homography, DIS residual flow, its affine part fitted
+        outside ``inner_box`` (None: over all of the crop) removed, triangulated in closed form.
+        Returns (heights, the inner box in crop cells, pixels per cell)."""
         if pair.earlier is None or pair.motion is None:
             raise DepthError("motion depth needs an earlier frame and the motion since")
-        cur, prev, motion = pair.current, pair.earlier, pair.motion
-        hgt, wid = cur.shape[:2]
-        crop = crop_with_ring(box, wid, hgt, self.ring_frac, self.ring_min_px, self.top) if ring else box
+        cur, prev = pair.current, pair.earlier
         cx0, cy0, cx1, cy1 = crop
-        if cx1 - cx0 < 8 or cy1 - cy0 < 8:
-            raise DepthError(f"ROI {box} is too small or above the road")
-        if scale is None:
-            scale = min(1.0, self.max_crop_px / max(cx1 - cx0, cy1 - cy0))
-        try:
-            hom = road_homography(self.cam, motion, crop)
-        except HomographyError as exc:
-            raise DepthError(str(exc)) from None
         w_s = max(8, round((cx1 - cx0) * scale))
         h_s = max(8, round((cy1 - cy0) * scale))
         sx, sy = (cx1 - cx0) / w_s, (cy1 - cy0) / h_s
         # crop cell (j, i) -> frame pixel (x0 + (j + 0.5) sx - 0.5, ...)
         cell_to_frame = np.array([[sx, 0, cx0 + 0.5 * sx - 0.5], [0, sy, cy0 + 0.5 * sy - 0.5], [0, 0, 1]])
-        m_warp = hom @ cell_to_frame
+        pp = plane_parallax(self.cam, pair.motion).on_cells(cell_to_frame)
         cur_c = cur[cy0:cy1, cx0:cx1]
-        if scale < 1.0:
+        if (w_s, h_s) != (cx1 - cx0, cy1 - cy0):
             cur_c = cv2.resize(cur_c, (w_s, h_s), interpolation=cv2.INTER_AREA)
         else:
             cur_c = np.ascontiguousarray(cur_c)
-        warped = cv2.warpPerspective(prev, m_warp, (w_s, h_s), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        warped = cv2.warpPerspective(prev, pp.hm, (w_s, h_s), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                      borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
         flow = np.asarray(self.flow.calc(np.asarray(cur_c, np.uint8), np.asarray(warped, np.uint8), None))  # type: ignore[call-overload]
-        ix0 = round((box[0] - cx0) / sx)
-        iy0 = round((box[1] - cy0) / sy)
-        ix1 = round((box[2] - cx0) / sx)
-        iy1 = round((box[3] - cy0) / sy)
-        inner = (max(0, ix0), max(0, iy0), min(w_s, ix1), min(h_s, iy1))
+        if inner_box is None:
+            inner = (0, 0, w_s, h_s)
+        else:
+            bx0, by0, bx1, by1 = inner_box
+            inner = (max(0, round((bx0 - cx0) / sx)), max(0, round((by0 - cy0) / sy)),
+                     min(w_s, round((bx1 - cx0) / sx)), min(h_s, round((by1 - cy0) / sy)))  # fmt: skip
         flow = remove_ring_affine(flow, inner)
-        jj, ii = np.meshgrid(np.arange(w_s, dtype=np.float64), np.arange(h_s, dtype=np.float64))
-        cells = np.column_stack([jj.ravel(), ii.ravel()])
-        earlier_0 = apply_h(m_warp, cells)
-        matched = apply_h(m_warp, cells + flow.reshape(-1, 2).astype(np.float64))
-        frame_uv = apply_h(cell_to_frame, cells)
-        g0 = self.cam.ground(frame_uv[:, 0], frame_uv[:, 1], 0.0)
-        ge = self.cam.ground(frame_uv[:, 0], frame_uv[:, 1], H_EPS_M)
-        u_e = self.cam.project(motion.to_earlier(ge))
-        u_0 = self.cam.project(motion.to_earlier(g0))
-        jac = (u_e - u_0) / H_EPS_M
-        r = matched - earlier_0
-        jn = np.einsum("ij,ij->i", jac, jac)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            height = np.einsum("ij,ij->i", jac, r) / jn
-        inside = ((earlier_0[:, 0] >= 0) & (earlier_0[:, 0] < wid - 1) & (earlier_0[:, 1] >= 0)
-                  & (earlier_0[:, 1] < hgt - 1) & np.isfinite(height) & (jn > 1e-6))  # fmt: skip
-        height = np.where(inside, height, 0.0).reshape(h_s, w_s)
-        valid = inside.reshape(h_s, w_s)
-        plane, rms = fit_plane_ring(height, valid, inner)
-        depth = (plane - height).astype(np.float32)
+        hs = heights(pp, flow, prev.shape[:2], with_sensitivity=with_sensitivity, margin_px=margin_px)
+        if margin_px > 0:  # the current frame's border too (DIS patches leave the image there)
+            jj = cx0 + (np.arange(w_s) + 0.5) * sx - 0.5
+            ii = cy0 + (np.arange(h_s) + 0.5) * sy - 0.5
+            hs.valid &= ((jj >= margin_px) & (jj < cur.shape[1] - margin_px))[None, :]
+            hs.valid &= ((ii >= margin_px) & (ii < cur.shape[0] - margin_px))[:, None]
+        return hs, inner, sx
+
+    def patch(self, pair: FramePair, box: Box, scale: float | None = None, ring: bool = True) -> DepthPatch:
+        """Depth over ``box`` grown by the ring (ring=False: the box itself, the plane fitted on all of it)."""
+        if pair.earlier is None or pair.motion is None:
+            raise DepthError("motion depth needs an earlier frame and the motion since")
+        hgt, wid = pair.current.shape[:2]
+        crop = crop_with_ring(box, wid, hgt, self.ring_frac, self.ring_min_px, self.top) if ring else box
+        crop = (crop[0], max(crop[1], self.top), crop[2], crop[3])
+        cx0, cy0, cx1, cy1 = crop
+        if cx1 - cx0 < 8 or cy1 - cy0 < 8:
+            raise DepthError(f"ROI {box} is too small or above the road")
+        if scale is None:
+            scale = min(1.0, self.max_crop_px / max(cx1 - cx0, cy1 - cy0))
+        hs, inner, px_per_cell = self.residual_heights(pair, crop, scale, box if ring else None)
+        valid = hs.valid
+        if np.count_nonzero(valid) < 0.2 * valid.size:
+            raise DepthError(f"ROI {box} is not seen in the earlier frame")
+        plane, rms = fit_plane_ring(hs.height, valid, inner)
+        depth = (plane - hs.height).astype(np.float32)
         depth[~valid] = 0.0
-        return DepthPatch(depth=depth, valid=valid, box=crop, scale=1.0 / sx, inner=inner, kind="metric",
+        return DepthPatch(depth=depth, valid=valid, box=crop, scale=1.0 / px_per_cell, inner=inner, kind="metric",
                           plane_rms=rms)  # fmt: skip

@@ -7,6 +7,7 @@ metres below the fitted road plane ("metric") or a relative depth where larger m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -70,30 +71,54 @@ class DepthSource(Protocol):
     def patch(self, pair: FramePair, box: Box) -> DepthPatch: ...
 
 
-def fit_plane_ring(values: np.ndarray, valid: np.ndarray, inner: Box, iterations: int = 3) -> tuple[np.ndarray, float]:
-    """Fit a + b x + c y to the valid cells outside ``inner`` (robustly) and return (plane over the crop, rms)."""
-    h, w = values.shape
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    ring = valid.copy()
-    x0, y0, x1, y1 = inner
-    ring[y0:y1, x0:x1] = False
-    if np.count_nonzero(ring) < 12:
-        ring = valid.copy()
-    if np.count_nonzero(ring) < 3:
-        raise DepthError("too few valid cells to fit the road plane")
-    sel = ring.ravel()
-    a = np.column_stack([np.ones(h * w), xx.ravel(), yy.ravel()])[sel]
-    z = values.ravel()[sel].astype(np.float64)
-    keep = np.ones(z.size, bool)
-    coef = np.zeros(3)
+def robust_plane(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, iterations: int = 3,
+                 k_mad: float = 2.5) -> tuple[np.ndarray, float]:  # fmt: skip
+    """(a, b, c) of z = a + b x + c y fitted with MAD rejection (3x3 normal equations), and the inliers' rms."""
+    x, y, zz = xs.astype(np.float64), ys.astype(np.float64), z.astype(np.float64)
+    keep = np.ones(zz.size, bool)
+    coef = np.array([float(np.median(zz)) if zz.size else 0.0, 0.0, 0.0])
     rms = 0.0
     for _ in range(iterations):
-        coef, *_ = np.linalg.lstsq(a[keep], z[keep], rcond=None)
-        r = z - a @ coef
-        mad = float(np.median(np.abs(r[keep] - np.median(r[keep])))) * 1.4826 + 1e-9
-        rms = float(np.sqrt(np.mean(r[keep] ** 2)))
-        keep = np.abs(r) < 2.5 * mad
         if np.count_nonzero(keep) < 3:
             break
-    plane = coef[0] + coef[1] * xx + coef[2] * yy
-    return plane, rms
+        a = np.column_stack([np.ones(np.count_nonzero(keep)), x[keep], y[keep]])
+        ata = a.T @ a
+        if abs(np.linalg.det(ata)) < 1e-9:
+            coef = np.array([float(np.median(zz[keep])), 0.0, 0.0])
+        else:
+            coef = np.linalg.solve(ata, a.T @ zz[keep])
+        r = zz - (coef[0] + coef[1] * x + coef[2] * y)
+        rk = r[keep]
+        rms = float(np.sqrt(np.mean(rk * rk)))
+        mad = float(np.median(np.abs(rk - np.median(rk)))) * 1.4826 + 1e-9
+        keep = np.abs(r) < k_mad * mad
+    return coef, rms
+
+
+def ring_sample(shape: tuple[int, int], inner: Box, valid: np.ndarray | None, max_cells: int = 3000
+                ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Row and column indices of (a regular subsample of) the valid cells outside ``inner`` (all valid cells
+    when the ring is too small)."""
+    h, w = shape
+    step = max(1, int(math.sqrt(h * w / max_cells)))
+    ii, jj = np.mgrid[0:h:step, 0:w:step]
+    x0, y0, x1, y1 = inner
+    ring = ~((jj >= x0) & (jj < x1) & (ii >= y0) & (ii < y1))
+    ok = valid[ii, jj] if valid is not None else np.ones(ii.shape, bool)
+    sel = ring & ok
+    if np.count_nonzero(sel) < 12:
+        sel = ok
+    return ii[sel], jj[sel]
+
+
+def fit_plane_ring(values: np.ndarray, valid: np.ndarray, inner: Box, iterations: int = 3) -> tuple[np.ndarray, float]:
+    """Fit a + b x + c y to the valid cells outside ``inner`` (robustly, on a subsample of at most a few
+    thousand cells) and return (plane over the crop, rms of the inliers)."""
+    h, w = values.shape
+    ii, jj = ring_sample((h, w), inner, valid)
+    if ii.size < 3:
+        raise DepthError("too few valid cells to fit the road plane")
+    coef, rms = robust_plane(jj, ii, values[ii, jj], iterations)
+    rows = np.arange(h, dtype=np.float64)[:, None]
+    cols = np.arange(w, dtype=np.float64)[None, :]
+    return coef[0] + coef[1] * cols + coef[2] * rows, rms

@@ -13,6 +13,7 @@ import itertools
 from dataclasses import dataclass, field
 from typing import Literal
 
+import cv2
 import numpy as np
 
 from edge.messages import Array, Observation
@@ -20,6 +21,7 @@ from services.mono_pipeline.analyse import Measurement
 from services.mono_pipeline.motion import PlanarMotion
 
 Status = Literal["provisional", "final"]
+TENTATIVE_MISSED = 3  # a track not (yet) confirmed is dropped after this many frames without a measurement
 
 
 @dataclass
@@ -33,11 +35,24 @@ class Track:
     newest_frame_stamp_ns: int = 0
     improved: bool = True
     published: bool = False
+    age: int = 1  # frames since the track began (measured or not)
     depths: list[float] = field(default_factory=list)
     seen_position_m: tuple[float, float] = (0.0, 0.0)  # where it was at newest_frame_stamp_ns
 
     def __post_init__(self) -> None:
         self.seen_position_m = self.position_m
+
+
+def predicted_outline(t: Track) -> np.ndarray:
+    """The outline of the track's best measurement moved to where the track is now (vehicle frame)."""
+    return np.asarray(t.best.outline_m, np.float64) + np.subtract(t.position_m, t.best.position_m)
+
+
+def inside(outline: np.ndarray, xy: tuple[float, float]) -> bool:
+    if outline.shape[0] < 3:
+        return False
+    return cv2.pointPolygonTest(outline.astype(np.float32).reshape(-1, 1, 2), (float(xy[0]), float(xy[1])),
+                                False) >= 0  # fmt: skip
 
 
 class TrackSet:
@@ -62,8 +77,10 @@ class TrackSet:
              for ti, t in enumerate(self.tracks) for mi, m in enumerate(found)), key=lambda x: x[0])  # fmt: skip
         used_t: set[int] = set()
         used_m: set[int] = set()
+        for t in self.tracks:
+            t.age += 1
         for d, ti, mi in pairs:
-            if d > self.gate_m or ti in used_t or mi in used_m:
+            if ti in used_t or mi in used_m or not self.same(self.tracks[ti], found[mi], d):
                 continue
             used_t.add(ti)
             used_m.add(mi)
@@ -89,23 +106,56 @@ class TrackSet:
                 if m.depth_max_m is not None:
                     t.depths.append(m.depth_max_m)
                 self.tracks.append(t)
+        self.merge()
         out: list[tuple[Track, Status]] = []
         keep: list[Track] = []
         for t in self.tracks:
-            gone = t.position_m[0] < self.final_x_m or t.missed > self.max_missed
+            gone = t.position_m[0] < self.final_x_m or t.missed > self.max_missed or (
+                not self.confirmed(t) and t.missed >= TENTATIVE_MISSED)  # a spike is forgotten soon
             if gone:
-                if t.hits >= self.min_hits:
+                if self.confirmed(t):
                     out.append((t, "final"))
                 continue
             keep.append(t)
-            if t.hits >= self.min_hits and t.missed == 0 and t.improved:
+            if self.confirmed(t) and t.missed == 0 and t.improved:
                 out.append((t, "provisional"))
         self.tracks = keep
         return out
 
+    def same(self, t: Track, m: Measurement, d: float) -> bool:
+        """Is ``m`` (``d`` metres from the track's prediction) the track's pothole: within gate_m, or its centroid
+        inside the track's predicted outline (a large pothole's centroid moves as more of it shows: far away
+        only its far wall does), or the track's inside m's outline. Potholes of a cluster keep their tracks."""
+        if d <= self.gate_m:
+            return True
+        return inside(predicted_outline(t), m.position_m) or inside(m.outline_m, t.position_m)
+
+    def confirmed(self, t: Track) -> bool:
+        """Measured at least min_hits times, in at least half of the frames since it began (a flow spike is
+        not measured again at the same place on the road)."""
+        return t.hits >= self.min_hits and 2 * t.hits >= t.age
+
+    def merge(self) -> None:
+        """Two tracks whose centroids lie inside each other's outline are one pothole: keep the one measured more
+        often."""
+        order = sorted(self.tracks, key=lambda t: -t.hits)
+        kept: list[Track] = []
+        for t in order:
+            twin = next((k for k in kept if inside(predicted_outline(k), t.position_m)
+                         and inside(predicted_outline(t), k.position_m)), None)  # fmt: skip
+            if twin is None:
+                kept.append(t)
+                continue
+            twin.hits += t.hits
+            twin.age = max(twin.age, t.age)
+            twin.depths += t.depths
+            if t.best.quality > twin.best.quality:
+                twin.best = t.best
+        self.tracks = sorted(kept, key=lambda t: t.track_id)
+
     def flush(self) -> list[tuple[Track, Status]]:
         """Every remaining track as final (the end of a drive)."""
-        out: list[tuple[Track, Status]] = [(t, "final") for t in self.tracks if t.hits >= self.min_hits]
+        out: list[tuple[Track, Status]] = [(t, "final") for t in self.tracks if self.confirmed(t)]
         self.tracks = []
         return out
 

@@ -12,14 +12,16 @@ import numpy as np
 
 from edge.config.schema import CameraConfig, MonoConfig
 from services.mono_pipeline.analyse import Measurement, analyse
+from services.mono_pipeline.band import BandSearch, BandSettings
 from services.mono_pipeline.camera_model import CameraModel
 from services.mono_pipeline.depth_motion import MotionDepth, frame_gap
-from services.mono_pipeline.depth_source import DepthError, DepthSource, FramePair
+from services.mono_pipeline.depth_source import Box, DepthError, DepthSource, FramePair
 from services.mono_pipeline.motion import PlanarMotion
 from services.mono_pipeline.observation import Status, Track, TrackSet
-from services.mono_pipeline.roi import boxes_from_detector, candidates, road_band
+from services.mono_pipeline.roi import boxes_from_detector, clip_box, merge_boxes
 
 MAX_SPEED_AGE_NS = 1_000_000_000
+TENTATIVE_FRAMES = 2  # a track measured once gets an ROI for this many frames after
 
 
 @dataclass
@@ -53,11 +55,13 @@ class MonoPipeline:
         self.cam = CameraModel.from_config(cam_cfg)
         self.fps = cam_cfg.fps
         self.source = source if source is not None else make_source(cfg, self.cam)
-        self.band_source = MotionDepth(self.cam, preset="medium", max_crop_px=4096)
-        self.band_source.flow.setPatchSize(6)
-        self.band_source.flow.setPatchStride(3)
-        self.band_source.flow.setVariationalRefinementIterations(0)
-        self.band = road_band(self.cam, cfg.candidate_near_m, cfg.candidate_far_m, cfg.candidate_half_width_m)
+        try:
+            self.band: BandSearch | None = BandSearch(self.cam, BandSettings(
+                cfg.candidate_near_m, cfg.candidate_far_m, cfg.candidate_half_width_m, cfg.candidate_scale,
+                cfg.candidate_min_depth_m, cfg.candidate_min_size_m, cfg.max_rois, min_z=cfg.candidate_min_z,
+                paint_dn=cfg.candidate_paint_dn))  # fmt: skip
+        except DepthError:
+            self.band = None
         bottom = self.cam.ground(np.array([cam_cfg.width / 2]), np.array([cam_cfg.height - 1.0]), 0.0)[0, 0]
         self.final_x_m = float(bottom) if np.isfinite(bottom) else 3.0
         self.tracks = TrackSet(cfg.gate_m, cfg.min_hits, cfg.max_missed_frames, self.final_x_m)
@@ -96,7 +100,10 @@ class MonoPipeline:
         if self.last_stamp_ns is not None and sp is not None:
             dt = (stamp_ns - self.last_stamp_ns) / 1e9
             if 0 < dt < 2.0:
-                self.tracks.predict(PlanarMotion.from_speed(sp[0], sp[1], dt))
+                step = PlanarMotion.from_speed(sp[0], sp[1], dt)
+                self.tracks.predict(step)
+                if self.band is not None:
+                    self.band.carry(step)
         self.last_stamp_ns = stamp_ns
         found: list[Measurement] = []
         pair = FramePair(gray, stamp_ns, bgr=bgr if bgr.ndim == 3 else None)
@@ -105,20 +112,20 @@ class MonoPipeline:
             if prev is not None and sp is not None:
                 pair.earlier, pair.earlier_stamp_ns = prev[1], prev[0]
                 pair.motion = PlanarMotion.from_speed(sp[0], sp[1], (stamp_ns - prev[0]) / 1e9)
-        rois = []
+        rois: list[Box] = []
         if boxes is not None:
             rois = boxes_from_detector(boxes, gray.shape[1], gray.shape[0], self.cfg.max_rois)
             res.roi_source = "boxes"
-        elif pair.motion is not None and self.band is not None and sp is not None and sp[0] > 0.2 and (
-            self.frame_count % max(1, self.cfg.candidate_every_k) == 0
-        ):
-            try:
-                bp = self.band_source.patch(pair, self.band, scale=self.cfg.candidate_scale, ring=False)
-                rois = candidates(bp, self.cam, self.cfg.candidate_min_depth_m, self.cfg.candidate_min_size_m,
-                                  self.cfg.max_rois)  # fmt: skip
-                res.roi_source = "motion-candidates"
-            except DepthError as exc:
-                res.errors.append(f"road band: {exc}")
+        elif pair.motion is not None and sp is not None and sp[0] > 0.2:
+            found_boxes: list[Box] = []
+            if self.band is not None and self.frame_count % max(1, self.cfg.candidate_every_k) == 0:
+                try:
+                    found_boxes = [c.box for c in self.band.search(pair)]
+                except DepthError as exc:
+                    res.errors.append(f"road band: {exc}")
+            # confirmed tracks first, then the band's candidates, then tentative tracks (seen once, lately)
+            rois = merge_boxes(self.track_boxes(True) + found_boxes + self.track_boxes(False), self.cfg.max_rois)
+            res.roi_source = "motion-candidates"
         res.rois = len(rois)
         if not self.source.needs_earlier or pair.motion is not None:
             for box in rois:
@@ -136,6 +143,29 @@ class MonoPipeline:
         self.frame_count += 1
         res.ms = (time.perf_counter() - t0) * 1e3
         return res
+
+    def track_boxes(self, confirmed: bool) -> list[Box]:
+        """The outlines of the confirmed (or the tentative: seen once, in the last TENTATIVE_FRAMES frames) open
+        tracks predicted into the current frame, as padded image boxes (nearest first): a pothole found once is
+        measured in every frame after, between band searches too."""
+        out: list[tuple[float, Box]] = []
+        for t in self.tracks.tracks:
+            if self.tracks.confirmed(t) != confirmed or (not confirmed and t.missed >= TENTATIVE_FRAMES):
+                continue
+            ol = t.best.outline_m.astype(np.float64) + np.subtract(t.position_m, t.best.position_m)
+            if ol.shape[0] < 3 or t.position_m[0] < self.final_x_m:
+                continue
+            c = ol.mean(axis=0)
+            ol = c + 1.4 * (ol - c)
+            uv = self.cam.project(np.column_stack([ol, np.zeros(len(ol))]))
+            if not np.all(np.isfinite(uv)):
+                continue
+            b = clip_box((uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()), self.cam.width,
+                         self.cam.height)  # fmt: skip
+            if b is not None:
+                out.append((t.position_m[0], b))
+        out.sort(key=lambda x: x[0])
+        return [b for _, b in out]
 
     def flush(self) -> list[tuple[Track, Status]]:
         return self.tracks.flush()

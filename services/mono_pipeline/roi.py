@@ -1,13 +1,12 @@
 """ROIs: the detector's boxes when it runs, else candidates from motion depth on the near road band (regions
-that sit below the road plane)."""
+that sit below the road plane: services/mono_pipeline/band.py)."""
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from services.mono_pipeline.camera_model import CameraModel
-from services.mono_pipeline.depth_source import Box, DepthPatch
+from services.mono_pipeline.depth_source import Box
 
 
 def clip_box(box: tuple[float, float, float, float], width: int, height: int) -> Box | None:
@@ -39,33 +38,23 @@ def road_band(cam: CameraModel, near_m: float, far_m: float, half_width_m: float
     return clip_box((uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()), cam.width, cam.height)
 
 
-def candidates(patch: DepthPatch, cam: CameraModel, min_depth_m: float, min_size_m: float,
-               max_rois: int) -> list[Box]:  # fmt: skip
-    """Boxes (frame pixels) around the connected parts of the band that lie min_depth_m below the road."""
-    d = np.where(patch.valid, patch.depth, 0.0).astype(np.float32)
-    d = np.asarray(cv2.GaussianBlur(d, (5, 5), 1.0), dtype=np.float32)
-    mask = (d > min_depth_m).astype(np.uint8)
-    mask = np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)), dtype=np.uint8)
-    n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    found: list[tuple[float, Box]] = []
-    uu, vv = patch.pixel_coords()
-    for i in range(1, n):
-        x, y, w, h, _area = (int(a) for a in st[i])
-        if w < 2 or h < 2:
-            continue
-        u0, v0 = float(uu[y, x]) - 0.5 / patch.scale, float(vv[y, x]) - 0.5 / patch.scale
-        u1 = float(uu[y + h - 1, x + w - 1]) + 0.5 / patch.scale
-        v1 = float(vv[y + h - 1, x + w - 1]) + 0.5 / patch.scale
-        g = cam.ground(np.array([u0, u1, u0]), np.array([v1, v1, v0]), 0.0)
-        if not np.all(np.isfinite(g)):
-            continue
-        across = abs(g[1, 1] - g[0, 1])
-        along = abs(g[2, 0] - g[0, 0])
-        if min(across, along) < min_size_m:
-            continue
-        pad_u, pad_v = 0.3 * (u1 - u0), 0.3 * (v1 - v0)
-        b = clip_box((u0 - pad_u, v0 - pad_v, u1 + pad_u, v1 + pad_v), cam.width, cam.height)
-        if b is not None:
-            found.append((float(d[labels == i].max()), b))
-    found.sort(key=lambda t: -t[0])
-    return [b for _, b in found[:max_rois]]
+def merge_boxes(boxes: list[Box], max_rois: int, min_iou: float = 0.5) -> list[Box]:
+    """The boxes in order, without those that overlap an earlier one with an intersection over union above
+    ``min_iou`` (a track's predicted box and the band's candidate for the same pothole; neighbours of a
+    cluster overlap less and keep their own ROIs: one ROI measures one pothole)."""
+    out: list[Box] = []
+    for b in boxes:
+        area_b = (b[2] - b[0]) * (b[3] - b[1])
+        dup = False
+        for a in out:
+            iw = min(a[2], b[2]) - max(a[0], b[0])
+            ih = min(a[3], b[3]) - max(a[1], b[1])
+            inter = iw * ih if iw > 0 and ih > 0 else 0
+            if inter > min_iou * (area_b + (a[2] - a[0]) * (a[3] - a[1]) - inter):
+                dup = True
+                break
+        if not dup:
+            out.append(b)
+        if len(out) >= max_rois:
+            break
+    return out
