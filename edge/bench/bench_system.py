@@ -76,7 +76,7 @@ def bench_system_cpu() -> BenchReport:
     from tools.sim.scenario import random_scenario
 
     cfg = load_config(None)
-    sensors = sensors_for(["both"])
+    sensors = sensors_for(["both"], cfg.detector.enabled)
     sc = random_scenario(POTHOLES, SEED, SPEED_MPH, length_m=LENGTH_M)
     drive, cached = rendered_drive(sc, cfg, sensors, root=cache_root().parent / "bench")
     duration = float(json.loads((drive / "drive.json").read_text())["duration_s"])
