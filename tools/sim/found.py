@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import math
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 from edge.config import Config
-from edge.messages import GnssFix, Message, Observation, TimeStatus, VehicleSpeed
+from edge.messages import Alert, GnssFix, Message, Observation, TimeStatus, VehicleSpeed
 from edge.queue import Queue
 from edge.queue.store import StoredPothole
 from services.tracker import provenance_base
@@ -42,35 +42,48 @@ def found_from_queue(path: str | Path) -> list[dict[str, Any]]:
         return [found_item(p) for p in q.potholes()]
 
 
+def replay(
+    cfg: Config,
+    messages: Iterable[Message],
+    pipelines: set[str],
+    queue: Queue,
+    on_alert: Callable[[Alert], None] | None = None,
+) -> TrackerEngine:
+    """Feed recorded fixes, speeds, time status and the observations of ``pipelines`` through a tracker engine
+    writing ``queue``, ticking every 0.1 s of data time like the real tracker; flushed at the end."""
+    gnss = next(iter(cfg.gnss.values()), None)
+    antenna = gnss.antenna.xyz_m if gnss else (0.0, 0.0, 0.0)
+    engine = TrackerEngine(
+        cfg.tracker,
+        queue,
+        (antenna[0], antenna[1]),
+        provenance_base(cfg),
+        source="offline",
+        publish_alert=on_alert or (lambda _a: None),
+        publish_pothole=lambda _p: None,
+    )
+    last_tick = 0
+    for m in messages:
+        if isinstance(m, GnssFix):
+            engine.on_fix(m)
+        elif isinstance(m, VehicleSpeed):
+            engine.on_speed(m)
+        elif isinstance(m, TimeStatus):
+            engine.on_time(m)
+        elif isinstance(m, Observation) and m.pipeline in pipelines:
+            engine.on_observation(m)
+        if engine.now_ns - last_tick >= 100_000_000:
+            engine.tick()
+            last_tick = engine.now_ns
+    engine.flush()
+    return engine
+
+
 def track_offline(cfg: Config, messages: Iterable[Message], pipelines: set[str]) -> list[dict[str, Any]]:
-    """Replay recorded fixes, speeds and the observations of ``pipelines`` through the tracker engine."""
+    """What the tracker would have stored from ``pipelines``' observations alone."""
     with tempfile.TemporaryDirectory(prefix="pothole-offline-") as tmp:
         queue = Queue(str(Path(tmp) / "queue.sqlite"), targets=[])
-        gnss = next(iter(cfg.gnss.values()), None)
-        antenna = gnss.antenna.xyz_m if gnss else (0.0, 0.0, 0.0)
-        engine = TrackerEngine(
-            cfg.tracker,
-            queue,
-            (antenna[0], antenna[1]),
-            provenance_base(cfg),
-            source="offline",
-            publish_alert=lambda _a: None,
-            publish_pothole=lambda _p: None,
-        )
-        last_tick = 0
-        for m in messages:
-            if isinstance(m, GnssFix):
-                engine.on_fix(m)
-            elif isinstance(m, VehicleSpeed):
-                engine.on_speed(m)
-            elif isinstance(m, TimeStatus):
-                engine.on_time(m)
-            elif isinstance(m, Observation) and m.pipeline in pipelines:
-                engine.on_observation(m)
-            if engine.now_ns - last_tick >= 100_000_000:
-                engine.tick()
-                last_tick = engine.now_ns
-        engine.flush()
+        replay(cfg, messages, pipelines, queue)
         found = [found_item(p) for p in queue.potholes()]
         queue.close()
         return found
