@@ -77,7 +77,8 @@ def test_ten_thousand_synced_twice_identical(pg_db: Db, big_queue: Path, tmp_pat
 
 def test_sigkill_at_random_moments_then_rerun(pg_db: Db, tmp_path: Path) -> None:
     d = fast_dir()
-    q = build_queue(d / "kill.sqlite", truth_positions(3000, 6.0), [pg_db.url], updates=100, tracks=30)
+    n = 5000  # large enough that >= 20 kills land before a sync completes (claims are fast with the outbox index)
+    q = build_queue(d / "kill.sqlite", truth_positions(n, 6.0), [pg_db.url], updates=100, tracks=30)
     rng = random.Random(11)
     kills = 0
     progress: set[int] = set()  # delivered counts seen after kills: the kills hit a sync that was working
@@ -94,7 +95,7 @@ def test_sigkill_at_random_moments_then_rerun(pg_db: Db, tmp_path: Path) -> None
                     if len(delivered_keys(q, pg_db.url)) > before:
                         break
                     time.sleep(0.01)
-                time.sleep(rng.uniform(0.0, 0.25))
+                time.sleep(rng.uniform(0.0, 0.12))
             if proc.poll() is not None:  # it finished before we killed it: done early
                 break
             proc.kill()
@@ -118,7 +119,7 @@ def test_sigkill_at_random_moments_then_rerun(pg_db: Db, tmp_path: Path) -> None
         states = outbox_states(q, pg_db.url)
         assert set(states) <= {"delivered", "superseded"}, states
         assert pg_db.query("SELECT count(*), sum(report_count), count(DISTINCT report_uuids) FROM pothole") == [
-            (3000, 3000, 3000)
+            (n, n, n)
         ]
         assert pg_db.query("SELECT count(*) FROM drive_track") == [(30,)]
     finally:
