@@ -439,13 +439,7 @@ class EpochMerger:
         else:
             self._last_gga_time = f[1]
         sats = _atoi(f[7])
-        latch: float | None = None
-        if f[1]:
-            tod = self._merge_time(f[1])
-            if tod is not None:
-                latch = tod
-                if self._date is not None:
-                    p["utc_ns"] = self._utc(tod)
+        latch = self._time_of_day(p, f[1])
         ll = _latlon(f[2], f[3], f[4], f[5])
         if ll is not None:
             mode = _MODE_2D
@@ -467,16 +461,17 @@ class EpochMerger:
             p["hdop"] = h
         return latch
 
+    def _time_of_day(self, p: dict[str, object], field: str) -> float | None:
+        """The sentence's time of day (merged into the epoch), and its UTC once the date is known; None if absent."""
+        tod = self._merge_time(field) if field else None
+        if tod is not None and self._date is not None:
+            p["utc_ns"] = self._utc(tod)
+        return tod
+
     def _gll(self, f: list[str]) -> float | None:
         p = self._begin()
         f = f + [""] * (8 - len(f))
-        latch: float | None = None
-        if f[5]:
-            tod = self._merge_time(f[5])
-            if tod is not None:
-                latch = tod
-                if self._date is not None:
-                    p["utc_ns"] = self._utc(tod)
+        latch = self._time_of_day(p, f[5])
         ll = _latlon(f[1], f[2], f[3], f[4]) if f[6] == "A" and f[7] != "N" else None
         if ll is not None:
             p["lat"], p["lon"] = ll
@@ -493,13 +488,7 @@ class EpochMerger:
     def _gns(self, f: list[str]) -> float | None:
         p = self._begin()
         f = f + [""] * (14 - len(f))
-        latch: float | None = None
-        if f[1]:
-            tod = self._merge_time(f[1])
-            if tod is not None:
-                latch = tod
-                if self._date is not None:
-                    p["utc_ns"] = self._utc(tod)
+        latch = self._time_of_day(p, f[1])
         faa = f[6][:1]
         if faa in ("", "N"):
             p["mode"] = _MODE_NO_FIX
