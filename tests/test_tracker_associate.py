@@ -114,3 +114,38 @@ def test_gnss_outage_observations_dead_reckoned_not_dropped(tmp_path: Path) -> N
         assert p.position_sigma_m > 0.6  # larger than the 0.5 m of a fix
         assert eng.counters.placed_dead_reckoning == len(obs)
         assert q.rows("provenance", p.uuid)[0]["georef"] == "dead_reckoning"
+
+
+def _lagging_drive(queue: Queue, cfg: TrackerConfig, lag_s: float) -> TrackerEngine:
+    """Drive north past a pothole at n=40 whose observations (fusion, final close) reach the tracker ``lag_s``
+    after their stamps: a service lagging its sensors."""
+    eng = TrackerEngine(cfg, queue, (1.0, 0.0), ProvenanceBase("t", "c", "k", ""), source="test",
+                        publish_alert=lambda _a: None, publish_pothole=lambda _p: None)  # fmt: skip
+    dt = 1 / 30
+    in_flight: list[tuple[float, object]] = []
+    for i in range(int(100 / V / dt)):
+        t_s = i * dt
+        t = int(t_s * S)
+        north = V * t_s
+        eng.on_fix(fix(t, north, V, i))
+        eng.on_speed(speed(t, V, 0.0, i))
+        if 1.0 <= 40.0 - north <= 20.0:
+            status = "final" if 40.0 - north < 5 else "provisional"
+            in_flight.append((t_s + lag_s, observation(t, north, (0.3, 40.0), track_id=1, seq=i, status=status)))
+        while in_flight and in_flight[0][0] <= t_s:
+            eng.on_observation(in_flight.pop(0)[1])  # type: ignore[arg-type]
+        eng.tick()
+    eng.flush()
+    return eng
+
+
+def test_late_observations_join_their_track_not_a_second_record(tmp_path: Path) -> None:
+    with Queue(tmp_path / "q.sqlite") as q:
+        _lagging_drive(q, TrackerConfig(), lag_s=1.5)
+        assert q.count() == 1
+        p = next(q.potholes())
+        assert p.observations == len(q.rows("observations", p.uuid)) >= 40
+    # closed as soon as passed, the same lag splits the pothole into two records
+    with Queue(tmp_path / "q0.sqlite") as q0:
+        _lagging_drive(q0, TrackerConfig(late_observation_s=0.0), lag_s=1.5)
+        assert q0.count() >= 2

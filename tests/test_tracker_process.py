@@ -36,7 +36,7 @@ def test_tracker_process_alerts_and_stores_through_an_outage(tmp_path: Path) -> 
             t0 = time.time_ns() - 20 * S
             dt = 1 / 30
             pothole = (0.2, 160.0)  # reached during the outage (fixes stop at 2 s, resume at 12 s)
-            for i in range(int(180 / V / dt)):
+            for i in range(int(220 / V / dt)):  # on past it for longer than late_observation_s
                 t_s = i * dt
                 t = t0 + int(t_s * S)
                 north = V * t_s

@@ -220,7 +220,8 @@ class TrackerConfig(Section):
     repaired_after_passes: int = 3
     alert_min_confidence: float = 0.5  # a "new" alert needs an observation at least this confident
     path_half_width_m: float = 1.5  # "in the driving path": |lateral offset| at most this
-    pass_margin_m: float = 1.0  # a track is final once it is this far behind the rear axle
+    pass_margin_m: float = 1.0  # a track is final once it is this far behind the rear axle ...
+    late_observation_s: float = 3.0  # ... and was that for this long (data time): observations that arrive late
     view_min_x_m: float = 4.0  # the road the sensors see: x in [view_min_x_m, view_max_x_m] ...
     view_max_x_m: float = 15.0
     view_half_width_m: float = 2.5  # ... and |y| at most this

@@ -32,6 +32,7 @@ class Track:
     keys: set[tuple[str, int]] = field(default_factory=set)
     alerted_severity: int = -1
     known_uuid: str | None = None
+    passed_ns: int | None = None  # data time at which the vehicle was first seen past it
 
     def add(self, p: PlacedObservation) -> None:
         self.members.append(p)

@@ -51,6 +51,7 @@ class _Known:
     north_m: float
     in_view: bool = False
     alerted: bool = False
+    passed_ns: int | None = None  # data time at which the vehicle was first far enough past it
 
 
 @dataclass
@@ -238,11 +239,18 @@ class TrackerEngine:
         pose = self.pose.pose_at(self.now_ns) if self.pose.ready else None
         if pose is None:
             return
-        for tid in [
-            t.id
-            for t in self.assoc.tracks.values()
-            if pose.to_vehicle(t.east_m, t.north_m)[0] < -self.cfg.pass_margin_m and self._fixes_cover(t)
-        ]:
+        late_ns = int(self.cfg.late_observation_s * 1e9)
+        done: list[int] = []
+        for t in self.assoc.tracks.values():
+            if pose.to_vehicle(t.east_m, t.north_m)[0] >= -self.cfg.pass_margin_m or not self._fixes_cover(t):
+                continue
+            if t.passed_ns is None:
+                t.passed_ns = self.now_ns
+            # open a while longer: an observation of it can still be on its way (a service lagging its sensors
+            # publishes what it saw seconds ago); it joins this track instead of opening a duplicate record
+            if self.now_ns - t.passed_ns >= late_ns:
+                done.append(t.id)
+        for tid in done:
             self._finalise(self.assoc.pop(tid))
         self._refresh_known(pose.east_m, pose.north_m)
         for k in list(self.known.values()):
@@ -264,10 +272,15 @@ class TrackerEngine:
                     k.alerted = True
                     self._emit(spec, None, latlon=(k.pothole.lat_deg, k.pothole.lon_deg))
             if x < -(self.cfg.pass_margin_m + self.cfg.gate_m + 1.0):
+                if k.passed_ns is None:
+                    k.passed_ns = self.now_ns
+                if self.now_ns - k.passed_ns < late_ns:
+                    continue  # the tracks that may claim it are held open as long (late observations)
                 if k.in_view and k.pothole.uuid not in self.claimed and not self._open_track_near(k):
                     self._not_seen(k)
                 k.in_view = False
                 k.alerted = False
+                k.passed_ns = None
         if self.now_ns - self._last_track_point_ns >= int(self.cfg.drive_track_period_s * 1e9) and self.pose.frame:
             la, lo, _ = self.pose.frame.to_wgs84(pose.east_m, pose.north_m)
             self._track_points.append((self.now_ns, la, lo))
@@ -286,6 +299,10 @@ class TrackerEngine:
         """At stop: every open track is final, the drive track is written, pending writes tried once more."""
         for tid in list(self.assoc.tracks):
             self._finalise(self.assoc.pop(tid))
+        for k in self.known.values():  # passed, still waiting out the late window: decided now
+            if k.passed_ns is not None and k.in_view and k.pothole.uuid not in self.claimed:
+                self._not_seen(k)
+                k.passed_ns = None
         self._flush_drive_track()
         for w in self.pending_writes:
             w.last_try_mono = 0.0
@@ -313,7 +330,8 @@ class TrackerEngine:
         for p in near:
             ke, kn, _ = self.pose.frame.to_enu(p.lat_deg, p.lon_deg)
             old = self.known.get(p.uuid)
-            fresh[p.uuid] = _Known(p, ke, kn, old.in_view if old else False, old.alerted if old else False)
+            fresh[p.uuid] = (_Known(p, ke, kn, old.in_view, old.alerted, old.passed_ns) if old
+                             else _Known(p, ke, kn))  # fmt: skip
         self.known = fresh
         self._known_refreshed_ns, self._known_centre = self.now_ns, (e, n)
 
