@@ -12,6 +12,7 @@ import pytest
 from harness import make_config
 
 from tools.sim import plots
+from tools.sim.evaluate import score_rank_agreement, spearman
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTRACT = {"speeds_mph", "drives_per_speed", "rendered", "pipelines", "drives"}
@@ -40,4 +41,26 @@ def test_one_drive_eval_with_rows_sizes_and_plots(tmp_path: Path) -> None:
     assert sum(c["truth"] for c in sizes.values()) == 2
     assert sum(c["matched"] for c in sizes.values()) == fig["matched"]
     assert res["by_speed"]["30"]["fusion"]["truth"] == 2
+    assert "score_depth_spearman" in fig and "score_depth_spearman" in res["by_speed"]["30"]["fusion"]
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(plots.FILES)
+
+
+def test_spearman_ranks_with_ties_and_refuses_too_little() -> None:
+    assert spearman([1, 2, 3, 4], [10, 20, 30, 45]) == pytest.approx(1.0)
+    assert spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    assert spearman([1, 1, 2, 3], [1, 2, 3, 4]) == pytest.approx(0.9486833, abs=1e-6)  # scipy.stats.spearmanr
+    assert spearman([1, 2], [1, 2]) is None and spearman([1, 1, 1], [1, 2, 3]) is None
+
+
+def test_score_rank_agreement_uses_matched_scored_rows_only() -> None:
+    rows = [
+        {"matched": True, "score_found": 0.2, "depth_true_m": 0.02},
+        {"matched": True, "score_found": 0.5, "depth_true_m": 0.05},
+        {"matched": True, "score_found": 0.9, "depth_true_m": 0.08},
+        {"matched": True, "score_found": None, "depth_true_m": 0.01},
+        {"matched": False, "score_found": 0.1, "depth_true_m": 0.09},
+    ]
+    got = score_rank_agreement(rows)
+    assert got["scored"] == 3 and got["score_depth_spearman"] == pytest.approx(1.0)
+    rows[2]["score_found"] = 0.1
+    assert score_rank_agreement(rows)["score_depth_spearman"] == pytest.approx(-0.5)

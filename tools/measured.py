@@ -94,7 +94,7 @@ def _ordered(d: dict[str, Any]) -> list[tuple[str, Any]]:
 
 def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str]:
     if fig is None:
-        return [label, speed, "not run (service absent or nothing found)", *["–"] * 10]
+        return [label, speed, "not run (service absent or nothing found)", *["–"] * 11]
     return [
         label, speed, str(fig.get("truth", "–")),
         _frac_ci(fig.get("recall"), fig.get("recall_ci")),
@@ -108,12 +108,14 @@ def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str
         _num(fig.get("position_err_m_mean"), "{:.2f}", " m"),
         str(fig.get("duplicates", "–")),
         str(fig.get("false_positives", "–")),
+        _num(fig.get("score_depth_spearman"), "{:.2f}"),
     ]  # fmt: skip
 
 
 def accuracy_table(ev: dict[str, Any]) -> list[str]:
     header = ["pipeline", "mph", "potholes", "recall (95 % CI)", "precision (95 % CI)", "depth error", "volume error",
-              "area error", "IoU", "FHWA agreement", "position error", "duplicates", "false positives"]  # fmt: skip
+              "area error", "IoU", "FHWA agreement", "position error", "duplicates", "false positives",
+              "score-depth Spearman"]  # fmt: skip
     rows: list[list[str]] = []
     by_speed = ev.get("by_speed") or {}
     for p, fig in _ordered(ev.get("pipelines") or {}):
@@ -175,7 +177,8 @@ def published_table(ev: dict[str, Any], bench: dict[str, Any]) -> list[str]:
     per_frame = (f"{_num(frame['measured']['median'] * 1e3, '{:.1f}', ' ms')} a frame median, p95 "
                  f"{_num(frame['measured']['p95'] * 1e3, '{:.1f}', ' ms')} on CPU (`mono.service_frame`)"
                  if frame and frame.get("unit") == "s" else "`mono.service_frame` not measured")  # fmt: skip
-    suresh = f"mono: {per_frame}; FHWA agreement {_pct_of(mono.get('severity_fhwa_agreement'))} ({n(mono)})"
+    suresh = (f"mono: {per_frame}; FHWA agreement {_pct_of(mono.get('severity_fhwa_agreement'))}, score-depth "
+              f"Spearman {_num(mono.get('score_depth_spearman'), '{:.2f}')} ({n(mono)})")  # fmt: skip
     rows = [
         ["Pan et al. 2024, 3D-profile segmentation", "mean IoU 0.843, mean volume error 4.26 % (6 potholes)", pan],
         ["Talha et al. 2023, LiDAR-camera fusion", "depth error < 20 %, severity 100 % (16 potholes, 30-50 mph)",

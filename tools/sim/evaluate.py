@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from edge.config import load_config
 from tools.measured import git_commit
 from tools.sim import matcher, truth
@@ -71,6 +73,7 @@ def pothole_rows(tr: dict[str, Any], found: list[dict[str, Any]], res: matcher.M
             "area_found_m2": f.get("area_m2"),
             "volume_found_m3": f.get("volume_m3"),
             "severity_found": f.get("severity_fhwa"),
+            "score_found": f.get("score"),
             "depth_err_mm": (float(depth) - t["depth_max_m"]) * 1000 if isinstance(depth, int | float) else None,
             "depth_err_pct": _signed_pct(depth, t["depth_max_m"]),
             "area_err_pct": _signed_pct(f.get("area_m2"), t["area_m2"]),
@@ -85,6 +88,38 @@ def pothole_rows(tr: dict[str, Any], found: list[dict[str, Any]], res: matcher.M
 def _mean_abs(rows: list[dict[str, Any]], key: str) -> float | None:
     v = [abs(r[key]) for r in rows if r.get(key) is not None]
     return sum(v) / len(v) if v else None
+
+
+def _ranks(v: np.ndarray) -> np.ndarray:
+    """Ranks 1..n, ties sharing their mean rank."""
+    order = np.argsort(v, kind="stable")
+    r = np.empty(len(v))
+    r[order] = np.arange(1, len(v) + 1)
+    for x in np.unique(v):
+        tie = v == x
+        if np.count_nonzero(tie) > 1:
+            r[tie] = r[tie].mean()
+    return r
+
+
+def spearman(a: list[float], b: list[float]) -> float | None:
+    """Spearman's rank correlation (ties at mean ranks); None with fewer than 3 pairs or a constant side."""
+    if len(a) < 3 or len(a) != len(b):
+        return None
+    ra, rb = _ranks(np.asarray(a, float)), _ranks(np.asarray(b, float))
+    if ra.std() == 0 or rb.std() == 0:
+        return None
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def score_rank_agreement(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Rank agreement between the severity score the pipeline gave a matched pothole and its true depth (the
+    camera-only method rates by score; its order is what an agency triages by)."""
+    hit = [r for r in rows if r["matched"] and isinstance(r.get("score_found"), int | float)]
+    return {
+        "score_depth_spearman": spearman([float(r["score_found"]) for r in hit], [r["depth_true_m"] for r in hit]),
+        "scored": len(hit),
+    }
 
 
 def size_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -143,12 +178,20 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
             drives.append(entry)
             log.info("drive %s at %g mph: render %.1f s (cached %s), play %.1f s", drive.name, speed, render_s,
                      cached, run.info.get("play_s", 0.0))  # fmt: skip
+    figures = {p: (matcher.summarise(results[p]) if ran[p] else None) for p in pipelines}
+    for p, fig in figures.items():
+        if fig is not None:
+            fig.update(score_rank_agreement([r for r in rows if r["pipeline"] == p]))
+    speed_figures = {s: {p: matcher.summarise(r) for p, r in d.items()} for s, d in by_speed.items()}
+    for s, d in speed_figures.items():
+        for p, fig in d.items():
+            fig.update(score_rank_agreement([r for r in rows if r["pipeline"] == p and f"{r['speed_mph']:g}" == s]))
     return {
         "speeds_mph": speeds,
         "drives_per_speed": args.drives,
         "rendered": list(sensors),
-        "pipelines": {p: (matcher.summarise(results[p]) if ran[p] else None) for p in pipelines},
-        "by_speed": {s: {p: matcher.summarise(r) for p, r in d.items()} for s, d in by_speed.items()},
+        "pipelines": figures,
+        "by_speed": speed_figures,
         "by_size": {p: size_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},
         "potholes": rows,
         "potholes_per_drive": args.potholes,

@@ -28,6 +28,7 @@ def found_item(p: StoredPothole) -> dict[str, Any]:
         "area_m2": p.area_m2,
         "volume_m3": p.volume_m3,
         "severity_fhwa": p.severity_fhwa,
+        "score": p.score,
         "pipelines": p.pipelines,
         "observations": p.observations,
     }
