@@ -4,6 +4,12 @@
   JSON of rows x, y, z (LiDAR frame, metres), u, v (pixels)): cv2.solvePnPRansac with the config's intrinsics,
   then the camera pose in the vehicle frame through the LiDAR's extrinsic. Prints the reprojection error and
   the TOML block for ``[camera.NAME].extrinsic``. Check it as Talha et al. did: measure known objects.
+* ``lidar-camera --board COLSxROWS --square-m S --pairs FILE``: the same extrinsic from >= 3 poses of a
+  checkerboard seen by both sensors (FILE: rows image, cloud; the cloud in the LiDAR frame, cropped around the
+  board, .npy / .ply / .pcd): the board plane from the image corners and from the cloud per pose, rotation
+  from the normals, translation from the distances, a joint point-to-plane refinement
+  (:mod:`edge.geometry.board_calibration`). Prints the per-pose plane residuals (mm), the board-corner error
+  (px) with the LiDAR plane, and the same TOML block.
 * ``lidar-ground --pcap FILE``: the LiDAR's height, pitch and roll above flat road from a recording (every
   sweep's road plane in the sensor frame, robustly refitted); prints them beside the config's and the TOML
   block for ``[lidar.NAME].extrinsic`` (x, y and yaw kept from the config).
@@ -25,14 +31,30 @@ import cv2
 import numpy as np
 
 from edge.cli.common import CliError, config_from, fail
-from edge.config.schema import Config
+from edge.config.schema import CameraConfig, Config
 from edge.frames import OPTICAL_FROM_BODY, camera_matrix, dist_coeffs, extrinsic_rt, rpy_from_matrix, rpy_matrix
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="what", required=True)
-    lc = sub.add_parser("lidar-camera", help="camera extrinsic from LiDAR-pixel correspondences")
-    lc.add_argument("--points", required=True, help="CSV or JSON rows x, y, z, u, v (>= 6)")
+    lc = sub.add_parser("lidar-camera", help="camera extrinsic from LiDAR-pixel correspondences or a checkerboard")
+    src = lc.add_mutually_exclusive_group(required=True)
+    src.add_argument("--points", help="CSV or JSON rows x, y, z, u, v (>= 6)")
+    src.add_argument("--board", help="checkerboard inner corners COLSxROWS (with --square-m and --pairs)")
+    lc.add_argument("--square-m", type=float, default=None, help="checkerboard square size (m), with --board")
+    lc.add_argument(
+        "--pairs",
+        default=None,
+        help="with --board: CSV / JSON rows image, cloud (>= 3 board poses; paths relative to FILE)",
+    )
+    lc.add_argument("--min-board-points", type=int, default=30, help="LiDAR board points needed per pose")
+    lc.add_argument("--plane-threshold-m", type=float, default=0.05, help="RANSAC band of the LiDAR board plane")
+    lc.add_argument(
+        "--min-spread-deg",
+        type=float,
+        default=5.0,
+        help="the board normals must spread at least this much about two axes",
+    )
     lc.add_argument("--camera", default=None)
     lc.add_argument("--lidar", default=None)
     lc.add_argument("--max-error-px", type=float, default=3.0)
@@ -91,6 +113,18 @@ def read_correspondences(path: str) -> np.ndarray:
     return a
 
 
+def camera_extrinsic(r_ol: np.ndarray, t_ol: np.ndarray, lidar_r: np.ndarray,
+                     lidar_t: np.ndarray) -> tuple[list[float], list[float]]:  # fmt: skip
+    """The camera's extrinsic (xyz_m, rpy_deg: body -> vehicle) from LiDAR -> optical and the LiDAR's extrinsic."""
+    # vehicle -> optical = (lidar -> optical) o (vehicle -> lidar)
+    r_ov = r_ol @ lidar_r.T
+    t_ov = t_ol - r_ov @ lidar_t
+    r_cam = r_ov.T @ OPTICAL_FROM_BODY  # camera body -> vehicle
+    t_cam = -r_cam @ OPTICAL_FROM_BODY.T @ t_ov
+    roll, pitch, yaw = rpy_from_matrix(r_cam)
+    return [float(v) for v in t_cam], [math.degrees(roll), math.degrees(pitch), math.degrees(yaw)]
+
+
 def solve_lidar_camera(corr: np.ndarray, k: np.ndarray, dist: np.ndarray, lidar_r: np.ndarray,
                        lidar_t: np.ndarray) -> dict[str, object]:  # fmt: skip
     """Camera extrinsic (body -> vehicle) from LiDAR-frame points and their pixels."""
@@ -105,16 +139,10 @@ def solve_lidar_camera(corr: np.ndarray, k: np.ndarray, dist: np.ndarray, lidar_
     proj, _ = cv2.projectPoints(obj, rvec, tvec, k, dist)
     err = np.linalg.norm(proj.reshape(-1, 2) - corr[:, 3:5], axis=1)
     r_ol, _ = cv2.Rodrigues(rvec)  # lidar -> optical
-    t_ol = tvec.reshape(3)
-    # vehicle -> optical = (lidar -> optical) o (vehicle -> lidar)
-    r_ov = r_ol @ lidar_r.T
-    t_ov = t_ol - r_ov @ lidar_t
-    r_cam = r_ov.T @ OPTICAL_FROM_BODY  # camera body -> vehicle
-    t_cam = -r_cam @ OPTICAL_FROM_BODY.T @ t_ov
-    roll, pitch, yaw = rpy_from_matrix(r_cam)
+    xyz, rpy = camera_extrinsic(r_ol, tvec.reshape(3), lidar_r, lidar_t)
     return {
-        "xyz_m": [float(v) for v in t_cam],
-        "rpy_deg": [math.degrees(roll), math.degrees(pitch), math.degrees(yaw)],
+        "xyz_m": xyz,
+        "rpy_deg": rpy,
         "rms_px": float(np.sqrt(np.mean(err[idx] ** 2))),
         "max_px": float(err[idx].max()),
         "inliers": int(idx.size),
@@ -132,17 +160,134 @@ def _pick(d: dict[str, object], name: str | None, what: str) -> str:
     return name
 
 
+def _extrinsic_toml(cam_name: str, xyz: list[float], rpy: list[float]) -> str:
+    return f"[camera.{cam_name}]\nextrinsic = {{ xyz_m = {_fmt(xyz)}, rpy_deg = {_fmt(rpy, 3)} }}"
+
+
 def _lidar_camera(cfg: Config, args: argparse.Namespace) -> dict[str, object]:
     cam_name = _pick(dict(cfg.camera), args.camera, "camera")
     lidar_name = _pick(dict(cfg.lidar), args.lidar, "lidar")
     cam = cfg.camera[cam_name]
     lr, lt = extrinsic_rt(cfg.lidar[lidar_name].extrinsic)
+    if args.board is not None:
+        return _lidar_camera_board(cam_name, cam, lr, lt, args)
     res = solve_lidar_camera(read_correspondences(args.points), camera_matrix(cam.intrinsics),
                              dist_coeffs(cam.intrinsics), lr, lt)  # fmt: skip
-    res["toml"] = (f"[camera.{cam_name}]\nextrinsic = {{ xyz_m = {_fmt(res['xyz_m'])}, "  # type: ignore[arg-type]
-                   f"rpy_deg = {_fmt(res['rpy_deg'], 3)} }}")  # type: ignore[arg-type]  # fmt: skip
+    res["toml"] = _extrinsic_toml(cam_name, res["xyz_m"], res["rpy_deg"])  # type: ignore[arg-type]
     res["ok"] = float(res["rms_px"]) <= args.max_error_px  # type: ignore[arg-type]
     return res
+
+
+def _parse_board(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise CliError(f"--board {text!r}: expected COLSxROWS, e.g. 9x6") from None
+    if cols < 2 or rows < 2:
+        raise CliError(f"--board {text!r}: at least 2x2 inner corners")
+    return cols, rows
+
+
+def read_pairs(path: str) -> list[tuple[Path, Path]]:
+    """(image, cloud) per board pose from a CSV (``image,cloud`` per line; header and # comments allowed) or a
+    JSON list of 2-lists / {"image", "cloud"} objects. Relative paths are taken from the file's folder."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise CliError(f"{p}: {e}") from None
+    rows: list[tuple[str, str]] = []
+    if p.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+            for i, item in enumerate(data):
+                vals = [item["image"], item["cloud"]] if isinstance(item, dict) else list(item)
+                if len(vals) != 2 or not all(isinstance(v, str) for v in vals):
+                    raise CliError(f"{p}: item {i}: expected an image path and a cloud path")
+                rows.append((vals[0], vals[1]))
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise CliError(f"{p}: {e}") from None
+    else:
+        for i, r in enumerate(csv.reader(text.splitlines())):
+            if not r or not "".join(r).strip() or r[0].strip().startswith("#"):
+                continue
+            vals = [v.strip() for v in r]
+            if len(vals) != 2:
+                raise CliError(f"{p}: line {i + 1}: expected image, cloud; got {len(vals)} values")
+            if not rows and vals[0].lower() == "image" and vals[1].lower() == "cloud":
+                continue  # a header
+            rows.append((vals[0], vals[1]))
+    if len(rows) < 3:
+        raise CliError(f"{p}: {len(rows)} board poses; the board calibration needs at least 3")
+    base = p.parent
+    return [(base / a if not Path(a).is_absolute() else Path(a), base / b if not Path(b).is_absolute() else Path(b))
+            for a, b in rows]  # fmt: skip
+
+
+def _lidar_camera_board(cam_name: str, cam: CameraConfig, lidar_r: np.ndarray, lidar_t: np.ndarray,
+                        args: argparse.Namespace) -> dict[str, object]:  # fmt: skip
+    from edge.geometry import board_calibration as bc
+    from edge.geometry.cloud_io import read_cloud
+    from edge.geometry.errors import GeometryError
+
+    cols, rows = _parse_board(args.board)
+    if args.square_m is None or not args.square_m > 0:
+        raise CliError("--board needs --square-m S (the square size in metres, > 0)")
+    if args.pairs is None:
+        raise CliError("--board needs --pairs FILE (rows image, cloud: one per board pose)")
+    pairs = read_pairs(args.pairs)
+    k, dist = camera_matrix(cam.intrinsics), dist_coeffs(cam.intrinsics)
+    objp = bc.board_object_points(cols, rows, args.square_m)
+    views: list[bc.BoardView] = []
+    clouds: list[bc.CloudBoard] = []
+    for i, (img_path, cloud_path) in enumerate(pairs, start=1):
+        where = f"pose {i} of {args.pairs}"
+        img = cv2.imread(str(img_path), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise CliError(f"{img_path} ({where}): cannot read the image")
+        if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
+            raise CliError(f"{img_path} ({where}): {img.shape[1]}x{img.shape[0]} image; camera.{cam_name}'s "
+                           f"intrinsics are for {cam.width}x{cam.height}")  # fmt: skip
+        corners = bc.find_board_corners(img, cols, rows)
+        if corners is None:
+            raise CliError(f"{img_path} ({where}): no {cols}x{rows} checkerboard found in the image")
+        try:
+            views.append(bc.board_view(corners, objp, k, dist))
+        except GeometryError as e:
+            raise CliError(f"{img_path} ({where}): {e}") from None
+        try:
+            pts = read_cloud(cloud_path).points
+            clouds.append(bc.board_from_cloud(pts, threshold_m=args.plane_threshold_m,
+                                              min_points=args.min_board_points))  # fmt: skip
+        except GeometryError as e:
+            msg = str(e)
+            if msg.startswith(str(cloud_path)):  # the loader names the file already
+                msg = msg[len(str(cloud_path)) :].lstrip(": ")
+            raise CliError(f"{cloud_path} ({where}): {msg}") from None
+    try:
+        cal = bc.calibrate_board(views, clouds, objp, k, dist, min_spread_deg=args.min_spread_deg,
+                                 min_points=args.min_board_points)  # fmt: skip
+    except bc.BoardPoseError as e:
+        raise CliError(f"{pairs[e.pose][1]} (pose {e.pose + 1} of {args.pairs}): {e}") from None
+    except GeometryError as e:
+        raise CliError(f"{args.pairs}: {e}") from None
+    xyz, rpy = camera_extrinsic(cal.rotation, cal.translation, lidar_r, lidar_t)
+    poses = [{
+        "pose": i, "image": str(img_path), "cloud": str(cloud_path), "board_points": pr.points,
+        "cloud_points": cb.total, "lidar_plane_rms_mm": 1000 * cb.rms_m, "pnp_rms_px": v.rms_px,
+        "plane_rms_mm": 1000 * pr.plane_rms_m, "plane_offset_mm": 1000 * pr.offset_m, "plane_angle_deg": pr.angle_deg,
+        "corner_rms_px": pr.corner_rms_px, "corner_max_px": pr.corner_max_px,
+        "board_distance_m": v.plane.distance,
+    } for i, ((img_path, cloud_path), v, cb, pr) in enumerate(zip(pairs, views, clouds, cal.poses, strict=True),
+                                                              start=1)]  # fmt: skip
+    return {
+        "xyz_m": xyz, "rpy_deg": rpy, "poses": poses, "plane_rms_mm": 1000 * cal.plane_rms_m,
+        "corner_rms_px": cal.corner_rms_px, "corner_max_px": max(pr.corner_max_px for pr in cal.poses),
+        "normal_spread_deg": list(cal.spread_deg), "iterations": cal.iterations,
+        "lidar_to_optical": {"R": cal.rotation.tolist(), "t_m": cal.translation.tolist()},
+        "toml": _extrinsic_toml(cam_name, xyz, rpy),
+        "ok": cal.corner_rms_px <= args.max_error_px,
+    }  # fmt: skip
 
 
 def _lidar_ground(cfg: Config, args: argparse.Namespace) -> dict[str, object]:
@@ -189,10 +334,7 @@ def _lidar_ground(cfg: Config, args: argparse.Namespace) -> dict[str, object]:
 
 
 def _camera(args: argparse.Namespace) -> dict[str, object]:
-    try:
-        cols, rows = (int(v) for v in args.board.lower().split("x"))
-    except ValueError:
-        raise CliError(f"--board {args.board!r}: expected COLSxROWS, e.g. 9x6") from None
+    cols, rows = _parse_board(args.board)
     files = sorted(glob.glob(args.images))
     if not files:
         raise CliError(f"--images {args.images!r}: no file matches")
@@ -240,7 +382,14 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(res, indent=1))
     else:
         for k, v in res.items():
-            if k != "toml":
+            if k == "poses" and isinstance(v, list):
+                print("poses: pose  board_pts  plane_rms_mm  offset_mm  angle_deg  corner_rms_px  corner_max_px  "
+                      "pnp_rms_px  image")  # fmt: skip
+                for q in v:
+                    print(f"       {q['pose']:4d}  {q['board_points']:9d}  {q['plane_rms_mm']:12.1f}  "
+                          f"{q['plane_offset_mm']:9.1f}  {q['plane_angle_deg']:9.2f}  {q['corner_rms_px']:13.2f}  "
+                          f"{q['corner_max_px']:13.2f}  {q['pnp_rms_px']:10.2f}  {q['image']}")  # fmt: skip
+            elif k not in ("toml", "lidar_to_optical"):
                 print(f"{k}: {v}")
         print("\n" + str(res["toml"]))
     return 0 if res.get("ok") else 1
