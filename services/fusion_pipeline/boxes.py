@@ -5,8 +5,13 @@ mean height, in the vehicle frame at the frame's stamp) are projected into the i
 cells inside the box are measured by ``edge.geometry.fusion_measure.measure_box_points`` (k-means on elevation,
 XY clustering, hull depth, area, volume). A measured box next to a geometric candidate confirms it (higher
 confidence, method "profile+box"); a box with no geometric support becomes a camera-only candidate, published
-as an observation with method "box-kmeans" (when its points measured a hole) or "camera-only" (position from
-the box's bottom centre on the road plane, no metric depth).
+as an observation with method "box-kmeans" (when its points measured a hole) or "camera-only" (position: the
+road-plane point seen at the box's centre column, a quarter of its height above its bottom edge; no depth).
+
+The k-means split finds two elevation clusters in any set of points: on flat road the map's cells (a few
+millimetres of noise, ring-to-ring offsets near the vehicle) split into a "surface" and a "hole" 10-20 mm
+apart. A box's points measure a hole only when it is at least as deep as the geometric detector reports
+(``DetectConfig.report_depth_m``); a shallower split is flat road as far as the points can tell.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import numpy as np
 
 from edge.config.schema import CameraConfig
 from edge.geometry.errors import GeometryError
-from edge.geometry.fusion_measure import measure_box_points
+from edge.geometry.fusion_measure import FusionMeasurement, measure_box_points
 from edge.messages import Array, CameraFrame, DetectionBoxes, Observation
 from services.fusion_pipeline.egomotion import Odometry, compose, inverse
 from services.fusion_pipeline.evidence import FrameBuffer, Projector, best_crop
@@ -64,7 +69,12 @@ class CameraView:
     def add_frame(self, msg: CameraFrame, odo: Odometry) -> None:
         self.frames.add(msg, odo)
 
-    def evidence(self, cand: Candidate, odo: Odometry) -> tuple[bytes | None, int | None]:
+    def evidence(self, cand: Candidate, odo: Odometry, now_ns: int | None = None) -> tuple[bytes | None, int | None]:
+        """(JPEG crop, its frame's stamp) of the candidate's outline, from the frames of the last buffer_s before
+        now_ns (default: the newest odometry sample); (None, None) when none shows it."""
+        now = now_ns if now_ns is not None else odo.last_ns
+        if now is not None:
+            self.frames.expire(now)  # a camera that stopped leaves its last frames: they are not evidence later
         jpeg, stamp = best_crop(self.frames.frames, cand.det.outline, self.proj)
         if stamp is not None:
             cand.evidence_stamp_ns = stamp
@@ -84,12 +94,14 @@ class CameraView:
             self.boxes_seen += 1
             x0, y0, x1, y1 = (float(v) for v in b)
             sel = front & (uv[:, 0] >= x0) & (uv[:, 0] < x1) & (uv[:, 1] >= y0) & (uv[:, 1] < y1)
-            meas = None
+            meas: FusionMeasurement | None = None
             if np.count_nonzero(sel) >= 8:
                 try:
                     meas = measure_box_points(cells[sel], surface="plane")
                 except GeometryError:
                     meas = None
+                if meas is not None and meas.depth_max_m < pipe.cfg.detect.report_depth_m:
+                    meas = None  # the split of flat road's noise, not a hole
             if meas is not None:
                 vx, vy = float(meas.centroid_xy[0]), float(meas.centroid_xy[1])
             else:
@@ -123,11 +135,11 @@ class CameraView:
         vx, vy = inverse(pose, wx, wy)
         return np.column_stack([vx, vy, win.mean[i, j]])
 
-    def _camera_only(self, ox: float, oy: float, meas: object, msg: DetectionBoxes, pipe: FusionPipeline,
-                     mono_ns: int) -> Observation:  # fmt: skip
-        near = [c for c in self.camera_only if np.hypot(c.x - ox, c.y - oy) < SUPPORT_GATE_M]
-        if near:
-            co = near[0]
+    def _camera_only(self, ox: float, oy: float, fm: FusionMeasurement | None, msg: DetectionBoxes,
+                     pipe: FusionPipeline, mono_ns: int) -> Observation:  # fmt: skip
+        near = min(self.camera_only, key=lambda c: float(np.hypot(c.x - ox, c.y - oy)), default=None)
+        if near is not None and np.hypot(near.x - ox, near.y - oy) < SUPPORT_GATE_M:
+            co = near
             co.hits += 1
         else:
             co = CameraOnly(self._next, ox, oy)
@@ -136,10 +148,6 @@ class CameraView:
             del self.camera_only[:-100]
         vx, vy = inverse(pipe.last_pose, np.array([ox]), np.array([oy]))
         pipe.seq += 1
-        m = meas if meas is not None else None
-        from edge.geometry.fusion_measure import FusionMeasurement
-
-        fm = m if isinstance(m, FusionMeasurement) else None
         return Observation(
             stamp_ns=pipe.last_t_ref_ns, recv_mono_ns=mono_ns, seq=pipe.seq, source=pipe.source,
             clock=pipe.lidar_clock or "host", pipeline="fusion", track_id=co.track_id, status="provisional",

@@ -4,7 +4,9 @@ JPEG crop.
 Frames are kept for ``buffer_s`` (every ``keep_every``-th frame, to bound memory: a 1280 x 720 BGR frame is
 2.8 MB). The outline (odometry frame, on the road) is put into each frame's vehicle frame with the odometry
 pose at the frame's stamp and projected with the camera's calibration; the frame where its projected area is
-largest with every vertex inside the image wins.
+largest with every vertex inside the image wins. Frames older than ``buffer_s`` before the observation are not
+evidence (a camera that stopped leaves its last frames behind: they show the road from far back), nor is a frame
+where the outline covers fewer than ``MIN_AREA_PX`` pixels (a sliver on the horizon shows nothing).
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from edge.config.schema import CameraConfig
 from edge.frames import camera_matrix, dist_coeffs, vehicle_to_optical
 from edge.messages import CameraFrame
 from services.fusion_pipeline.egomotion import Odometry, inverse
+
+MIN_AREA_PX = 256.0  # the outline's projected area at least (16 x 16 pixels) for a frame to be evidence
 
 
 @dataclass
@@ -83,9 +87,16 @@ class FrameBuffer:
             pose = (float(px[0]), float(py[0]), float(pyaw[0]))
         f = BufferedFrame(msg.stamp_ns, img, pose)
         self.frames.append(f)
-        while self.frames and msg.stamp_ns - self.frames[0].stamp_ns > self.buffer_ns:
-            self.frames.popleft()
+        self.expire(msg.stamp_ns)
         return f
+
+    def expire(self, now_ns: int) -> int:
+        """Drop the frames more than buffer_s older than now_ns (also when no new frame comes); how many."""
+        n = 0
+        while self.frames and now_ns - self.frames[0].stamp_ns > self.buffer_ns:
+            self.frames.popleft()
+            n += 1
+        return n
 
     def nearest(self, stamp_ns: int, tol_ns: int = 100_000_000) -> BufferedFrame | None:
         best = min(self.frames, key=lambda f: abs(f.stamp_ns - stamp_ns), default=None)
@@ -93,8 +104,10 @@ class FrameBuffer:
 
 
 def best_crop(frames: deque[BufferedFrame] | list[BufferedFrame], outline_odo: np.ndarray, proj: Projector,
-              *, margin_px: int = 24, quality: int = 85) -> tuple[bytes | None, int | None]:  # fmt: skip
-    """(JPEG bytes, the frame's stamp) of the frame where the outline is largest and fully in view."""
+              *, margin_px: int = 24, quality: int = 85,
+              min_area_px: float = MIN_AREA_PX) -> tuple[bytes | None, int | None]:  # fmt: skip
+    """(JPEG bytes, the frame's stamp) of the frame where the outline is largest and fully in view; (None, None)
+    when it is in no frame, or covers fewer than min_area_px pixels in each."""
     if outline_odo.shape[0] < 3:
         return None, None
     best: tuple[float, BufferedFrame, np.ndarray] | None = None
@@ -109,6 +122,8 @@ def best_crop(frames: deque[BufferedFrame] | list[BufferedFrame], outline_odo: n
         if uv[:, 0].min() < 0 or uv[:, 1].min() < 0 or uv[:, 0].max() >= w or uv[:, 1].max() >= h:
             continue
         area = abs(float(cv2.contourArea(uv.astype(np.float32))))
+        if area < min_area_px:
+            continue
         if best is None or area > best[0]:
             best = (area, f, uv)
     if best is None:

@@ -258,7 +258,7 @@ class FusionPipeline:
             self.counters.provisional += 1
         evidence, frame_ns = (None, None)
         if self.camera is not None and name == "final":
-            evidence, frame_ns = self.camera.evidence(cand, self.odo)
+            evidence, frame_ns = self.camera.evidence(cand, self.odo, now_ns=self.last_t_ref_ns)
         cand.published += 1
         self.seq += 1
         return observation.build(cand, pose_ref=self.last_pose, stamp_ns=self.last_t_ref_ns, mono_ns=mono_ns,
