@@ -27,7 +27,7 @@ from edge.geometry.errors import DegenerateCloudError, EmptyCloudError, Geometry
 from edge.geometry.grid import HeightGrid, fill_nan_inplace, vectorise
 from edge.geometry.pca import Alignment, pca_align_checked, plane_align
 from edge.geometry.plane import Plane, ransac_core
-from edge.geometry.region import grow_regions, seeds_weighted
+from edge.geometry.region import grow_regions, open_region, seeds_weighted
 from edge.geometry.shape import (
     boundary_cells,
     grid_volume,
@@ -58,6 +58,7 @@ class ProfileConfig:
     min_points_depth: int = 400  # most points behind the robust maximum depth
     depth_noise_target_m: float = 0.0005  # points used: (3 sigma_point / target)^2, within [12, min_points_depth]
     fill_gaps: bool = True  # fill small unobserved gaps (>= 3 observed neighbours) before growing
+    open_regions: bool = False  # drop each grown region's spurs thinner than 3 cells (region.open_region)
 
 
 @dataclass
@@ -238,7 +239,11 @@ def measure_grid(
     sigma_point = sigma * float(np.sqrt(_median_observed(cnt, obs, n_obs)))
     n_depth = int(np.clip(np.ceil((3.0 * sigma_point / cfg.depth_noise_target_m) ** 2), 12, cfg.min_points_depth))
     potholes: list[PotholeMeasurement] = []
-    for _seed, mask in regions:
+    for seed, mask in regions:
+        if cfg.open_regions:
+            mask = open_region(mask, seed)
+            if np.count_nonzero(mask) < cfg.min_region_cells:
+                continue
         potholes.append(_measure_region(n_depth, mask, depth, cnt, obs, road, step_m, x0, y0, xc, yc, cfg))
     reason = "" if potholes else (
         f"no pothole: no cell deeper than {seed_depth * 1000:.1f} mm below the road plane "

@@ -107,3 +107,23 @@ def grow_regions(
         seen.add(lab)
         out.append((seed, np.asarray(labels == lab)))
     return out
+
+
+CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+
+
+def open_region(mask: np.ndarray, seed: tuple[int, int] | None = None) -> np.ndarray:
+    """The region without its one-cell spurs: a morphological opening with the 4-neighbour cross (what is
+    thinner than three cells goes: a growth that leaked along a noise path, a rut's edge), then the
+    4-connected part that holds ``seed`` (default: the largest). Empty when nothing survives."""
+    m = np.asarray(mask, dtype=bool)
+    opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, CROSS, borderType=cv2.BORDER_CONSTANT,
+                              borderValue=0)  # fmt: skip
+    n, labels = cv2.connectedComponents(opened, connectivity=4)
+    if n <= 1:
+        return np.zeros(m.shape, bool)
+    if seed is not None and labels[seed] > 0:
+        keep = int(labels[seed])
+    else:
+        keep = 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+    return np.asarray(labels == keep)

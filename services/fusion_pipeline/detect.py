@@ -53,6 +53,9 @@ class DetectConfig:
     # the hump) reads ~0
     min_below_low: float = 0.4
     fitted_floor: bool = True  # occlusion-aware depth and volume (:mod:`.floor`)
+    # the grown regions without spurs thinner than 3 cells: on 1-6 points per cell the growth leaks along noise
+    # paths into the flat road around (area +10 % on average, outlines with tails)
+    open_regions: bool = True
     floor: FloorConfig = field(default_factory=FloorConfig)
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
 
@@ -79,8 +82,8 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     if np.count_nonzero(obs) < 50:
         return [], []
     pc = ProfileConfig(seed_depth_m=cfg.seed_depth_m, min_region_cells=cfg.min_cells,
-                       min_points_depth=cfg.depth_points,
-                       min_depth_threshold_m=0.003)  # fmt: skip
+                       min_points_depth=cfg.depth_points, min_depth_threshold_m=0.003,
+                       open_regions=cfg.open_regions)  # fmt: skip
     filled = np.ascontiguousarray(np.where(obs, resid, 0.0), dtype=np.float64)
     idx = fill_nan_inplace(filled, obs, cfg.fill_iterations, 3)
     known = obs.copy()
