@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from harness import make_config
 
@@ -62,5 +63,20 @@ def test_score_rank_agreement_uses_matched_scored_rows_only() -> None:
     ]
     got = score_rank_agreement(rows)
     assert got["scored"] == 3 and got["score_depth_spearman"] == pytest.approx(1.0)
+    assert got["score_depth_spearman_ci"] is None  # too few pairs for an interval
     rows[2]["score_found"] = 0.1
     assert score_rank_agreement(rows)["score_depth_spearman"] == pytest.approx(-0.5)
+
+
+def test_spearman_interval_brackets_the_estimate_and_narrows_with_pairs() -> None:
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.01, 0.12, 200)
+    score = depth + rng.normal(0, 0.03, 200)
+    rows = [{"matched": True, "score_found": float(s), "depth_true_m": float(d)}
+            for s, d in zip(score, depth, strict=True)]  # fmt: skip
+    big = score_rank_agreement(rows)
+    small = score_rank_agreement(rows[:20])
+    lo, hi = big["score_depth_spearman_ci"]
+    assert lo < big["score_depth_spearman"] < hi and lo > 0.5
+    slo, shi = small["score_depth_spearman_ci"]
+    assert (shi - slo) > (hi - lo)

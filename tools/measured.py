@@ -76,6 +76,14 @@ def _frac_ci(v: Any, ci: Any) -> str:
     return f"{v:.3f}"
 
 
+def _rho_ci(v: Any, ci: Any) -> str:
+    if not isinstance(v, int | float):
+        return "–"
+    if isinstance(ci, list | tuple) and len(ci) == 2:
+        return f"{v:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+    return f"{v:.2f}"
+
+
 def _pct_of(v: Any) -> str:
     return _num(v * 100 if isinstance(v, int | float) else None, "{:.1f}", " %")
 
@@ -108,7 +116,7 @@ def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str
         _num(fig.get("position_err_m_mean"), "{:.2f}", " m"),
         str(fig.get("duplicates", "–")),
         str(fig.get("false_positives", "–")),
-        _num(fig.get("score_depth_spearman"), "{:.2f}"),
+        _rho_ci(fig.get("score_depth_spearman"), fig.get("score_depth_spearman_ci")),
     ]  # fmt: skip
 
 
@@ -178,7 +186,8 @@ def published_table(ev: dict[str, Any], bench: dict[str, Any]) -> list[str]:
                  f"{_num(frame['measured']['p95'] * 1e3, '{:.1f}', ' ms')} on CPU (`mono.service_frame`)"
                  if frame and frame.get("unit") == "s" else "`mono.service_frame` not measured")  # fmt: skip
     suresh = (f"mono: {per_frame}; FHWA agreement {_pct_of(mono.get('severity_fhwa_agreement'))}, score-depth "
-              f"Spearman {_num(mono.get('score_depth_spearman'), '{:.2f}')} ({n(mono)})")  # fmt: skip
+              f"Spearman {_rho_ci(mono.get('score_depth_spearman'), mono.get('score_depth_spearman_ci'))} "
+              f"({n(mono)})")  # fmt: skip
     rows = [
         ["Pan et al. 2024, 3D-profile segmentation", "mean IoU 0.843, mean volume error 4.26 % (6 potholes)", pan],
         ["Talha et al. 2023, LiDAR-camera fusion", "depth error < 20 %, severity 100 % (16 potholes, 30-50 mph)",

@@ -116,10 +116,32 @@ def score_rank_agreement(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Rank agreement between the severity score the pipeline gave a matched pothole and its true depth (the
     camera-only method rates by score; its order is what an agency triages by)."""
     hit = [r for r in rows if r["matched"] and isinstance(r.get("score_found"), int | float)]
+    score = [float(r["score_found"]) for r in hit]
+    depth = [float(r["depth_true_m"]) for r in hit]
     return {
-        "score_depth_spearman": spearman([float(r["score_found"]) for r in hit], [r["depth_true_m"] for r in hit]),
+        "score_depth_spearman": spearman(score, depth),
+        "score_depth_spearman_ci": spearman_ci(score, depth),
         "scored": len(hit),
     }
+
+
+def spearman_ci(a: list[float], b: list[float], resamples: int = 1000, seed: int = 0,
+                level: float = 0.95) -> list[float] | None:  # fmt: skip
+    """Percentile bootstrap interval of Spearman's rho over the pairs (None with fewer than 5 pairs)."""
+    if len(a) < 5:
+        return None
+    rng = np.random.default_rng(seed)
+    av, bv = np.asarray(a, float), np.asarray(b, float)
+    got = []
+    for _ in range(resamples):
+        idx = rng.integers(0, len(av), len(av))
+        r = spearman(list(av[idx]), list(bv[idx]))
+        if r is not None and np.isfinite(r):
+            got.append(r)
+    if len(got) < resamples // 2:
+        return None
+    lo, hi = np.percentile(got, [50 * (1 - level), 50 * (1 + level)])
+    return [float(lo), float(hi)]
 
 
 def size_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
