@@ -82,12 +82,13 @@ def test_bad_label_lines_name_the_file_and_line(tmp_path: Path) -> None:
 
 
 def test_no_test_photo_has_a_twin_in_training() -> None:
-    """The shipped split: every test photo is > 30 dHash bits (mirror tried) from every train photo."""
+    """The shipped split: every test photo is > 30 dHash bits (mirror tried) from every photo the shipped model
+    was trained on (train and valid)."""
     root = test_data("pothole_images")
     root = root.parent
     test = read_split(SPLITS / "test.txt")
-    train = read_split(SPLITS / "train.txt")
-    assert len(test) > 100 and len(train) > 600 and not set(test) & set(train)
+    train = read_split(SPLITS / "train.txt") + read_split(SPLITS / "valid.txt")
+    assert len(test) > 100 and len(train) > 700 and not set(test) & set(train)
 
     def hashes(rels: list[str]) -> tuple[np.ndarray, np.ndarray]:
         ims = [cv2.imread(str(root / r), cv2.IMREAD_GRAYSCALE) for r in rels]

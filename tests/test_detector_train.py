@@ -14,7 +14,7 @@ import pytest
 from edge.detect import OnnxDetector
 from edge.detect.onnx_detector import resolve_layout
 from tools.train_detector.dataset import load_samples
-from tools.train_detector.train import load_train_config, train
+from tools.train_detector.train import load_train_config, train, training_samples
 
 CONFIG = Path(__file__).resolve().parent.parent / "tools" / "train_detector" / "config.toml"
 
@@ -52,3 +52,15 @@ def test_training_a_few_steps_exports_a_model_the_detector_reads(tmp_path: Path)
     assert ((raw[0, 4] >= 0) & (raw[0, 4] <= 1)).all()  # sigmoid scores
     d = det.detect(im)
     assert len(d) > 0 and (d.boxes[:, 2] <= 400).all() and (d.boxes[:, 3] <= 300).all()
+
+
+def test_training_samples_follow_train_on_and_never_take_test() -> None:
+    cfg = load_train_config(CONFIG)
+    parts = {name: [name] * n for name, n in (("train", 3), ("valid", 2), ("test", 1))}
+    assert training_samples(cfg, parts) == ["train"] * 3 + ["valid"] * 2  # type: ignore[arg-type]  # the shipped
+    cfg["train"]["train_on"] = ["train"]
+    assert training_samples(cfg, parts) == ["train"] * 3  # type: ignore[arg-type]
+    for bad in (["train", "test"], []):
+        cfg["train"]["train_on"] = bad
+        with pytest.raises(SystemExit, match="train_on"):
+            training_samples(cfg, parts)  # type: ignore[arg-type]

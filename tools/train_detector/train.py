@@ -15,6 +15,7 @@ import logging
 import math
 import time
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -133,11 +134,27 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
     t0 = time.monotonic()
     updates = 0
     stopped_by = "epochs"
+    close_fraction = float(t_cfg["close_mosaic_epochs"]) / epochs
+    epoch_s = 0.0
+    # One background thread draws the augmented batches (cv2 releases the GIL), one batch ahead of the
+    # optimiser; it alone uses ``rng`` during an epoch, so the draw order stays the same as without it.
+    prefetch = ThreadPoolExecutor(max_workers=1)
     for epoch in range(epochs):
         net.train()
         order = rng.permutation(len(data))
-        use_mosaic = epoch < epochs - int(t_cfg["close_mosaic_epochs"])
+        # Mosaic closes for the last close_mosaic_epochs of the schedule, or of the time cap when the cap
+        # will end training first (the estimate uses the last epoch's duration).
+        epoch_start = time.monotonic()
+        elapsed = epoch_start - t0
+        ahead = max((epoch + 1) / epochs, (elapsed + epoch_s) / max_s)
+        use_mosaic = ahead <= 1.0 - close_fraction
         sums = {"box": 0.0, "cls": 0.0}
+
+        def draw(step: int, order: np.ndarray = order, use_mosaic: bool = use_mosaic) -> list[Any]:
+            idx = order[step * batch : (step + 1) * batch]
+            return [data.sample(int(i), rng, use_mosaic) for i in idx]
+
+        pending = prefetch.submit(draw, 0)
         for step in range(steps_per_epoch):
             elapsed = time.monotonic() - t0
             progress = max((epoch + step / steps_per_epoch) / epochs, elapsed / max_s)
@@ -145,8 +162,9 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
             lr = t_cfg["lr"] * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
             for g in opt.param_groups:
                 g["lr"] = lr
-            idx = order[step * batch : (step + 1) * batch]
-            drawn = [data.sample(int(i), rng, use_mosaic) for i in idx]
+            drawn = pending.result()
+            if step + 1 < steps_per_epoch:
+                pending = prefetch.submit(draw, step + 1)
             x = to_tensor([d[0] for d in drawn])
             targets = [
                 (torch.from_numpy(d[1].astype(np.float32)).reshape(-1, 4), torch.zeros(len(d[1]), dtype=torch.long))
@@ -169,6 +187,7 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
                         v.copy_(msd[k])
             for k in sums:
                 sums[k] += parts[k]
+        epoch_s = time.monotonic() - epoch_start
         elapsed = time.monotonic() - t0
         log.info(
             "epoch %d/%d: box %.4f cls %.4f lr %.5f mosaic %s, %.1f min",
@@ -179,6 +198,7 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
         if elapsed >= max_s:
             stopped_by = f"time cap ({t_cfg['max_minutes']} min)"
             break
+    prefetch.shutdown()
     log.info("training ended by %s after %.1f min", stopped_by, (time.monotonic() - t0) / 60)
     onnx_path = out_dir / "pothole-det.onnx"
     export_onnx(ema, onnx_path, size)
@@ -190,6 +210,14 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
         )
     )
     return onnx_path
+
+
+def training_samples(cfg: dict[str, Any], parts: dict[str, list[Sample]]) -> list[Sample]:
+    """The samples of the splits named by ``[train].train_on`` (default: train only); the test split never."""
+    train_on = list(cfg["train"].get("train_on", ["train"]))
+    if not train_on or not set(train_on) <= {"train", "valid"}:
+        raise SystemExit(f"[train].train_on = {train_on}: only the 'train' and 'valid' splits may be trained on")
+    return [s for name in train_on for s in parts.get(name, [])]
 
 
 def load_train_config(path: Path) -> dict[str, Any]:
@@ -207,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     parts = prepare_splits(cfg)
     if args.split_only:
         return 0
-    onnx_path = train(cfg, resolve(cfg["out_dir"]), parts["train"])
+    onnx_path = train(cfg, resolve(cfg["out_dir"]), training_samples(cfg, parts))
     log.info("exported %s", onnx_path)
     return 0
 
