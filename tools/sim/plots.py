@@ -149,9 +149,15 @@ def _error_vs_speed(plt: Any, rows: list[dict[str, Any]], out: Path) -> None:
     for ax in axes:
         ax.set_xlabel("speed (mph)")
         ax.set_xticks(speeds)
+    _finish(plt, fig, axes, "recall and errors against speed", out)
+
+
+def _finish(plt: Any, fig: Any, axes: Any, title: str, out: Path) -> None:
+    """Grid and legend on every panel, the title, then the PNG written and the figure closed."""
+    for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("recall and errors against speed")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
@@ -197,13 +203,7 @@ def _error_vs_size(plt: Any, rows: list[dict[str, Any]], out: Path) -> None:
     axes[2].set_ylim(0, 1.05)
     axes[2].set_ylabel("recall (95 % Wilson interval)")
     axes[2].set_xlabel("size class")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle("errors against pothole size")
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
+    _finish(plt, fig, axes, "errors against pothole size", out)
 
 
 def write_plots(result: dict[str, Any], folder: str | Path) -> list[Path]:
