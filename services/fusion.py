@@ -15,9 +15,10 @@ import math
 import time
 
 from edge import keys
+from edge.bus import Publication, Subscription
 from edge.config import Config
 from edge.messages import CameraFrame, DetectionBoxes, GnssFix, LidarScan, Observation, VehicleSpeed
-from edge.runtime import Process, run_process
+from edge.runtime import STOP_GRACE_S, Process, run_process
 from services.fusion_pipeline.ground import GroundFit
 from services.fusion_pipeline.pipeline import FusionPipeline
 
@@ -27,6 +28,10 @@ PROCESS = "service-fusion"
 SCAN_WAIT_S = 0.05
 MOUNT_CHECK_SWEEPS = 30
 STATUS_PERIOD_S = 1.0
+SCAN_DEPTH = 40  # scans buffered while the service runs behind (4 s at 10 Hz); beyond, the oldest are dropped
+STOP_DRAIN_S = min(
+    1.0, 0.7 * STOP_GRACE_S
+)  # at stop, buffered scans are still processed this long (within the runtime's stop grace)
 
 
 def mount_mismatch(fits: list[GroundFit], tol_m: float, tol_deg: float) -> str:
@@ -52,7 +57,7 @@ def _worker(proc: Process, cfg: Config) -> None:
     f = cfg.fusion
     pipe = FusionPipeline.from_config(cfg)
     pub = bus.publisher(keys.observation(v, "fusion"), Observation)
-    scan_sub = bus.subscribe(keys.lidar_scan(v, f.lidar), LidarScan, depth=20)
+    scan_sub = bus.subscribe(keys.lidar_scan(v, f.lidar), LidarScan, depth=SCAN_DEPTH)
     speed_subs = [bus.subscribe(keys.vehicle_speed(v, c), VehicleSpeed) for c in cfg.can]
     fix_subs = [bus.subscribe(keys.gnss_fix(v, g), GnssFix) for g in cfg.gnss]
     frame_sub = bus.subscribe(keys.camera_frame(v, f.camera), CameraFrame, latest=True, depth=4) \
@@ -66,6 +71,7 @@ def _worker(proc: Process, cfg: Config) -> None:
     mount_checked = False
     last_status = 0.0
     last_frame_mono = 0.0
+    lag_max_s = 0.0  # newest scan's stamp to its processing (host clock): how far behind the sweeps it ran
     while proc.running:
         proc.progress()
         for ss in speed_subs:
@@ -90,12 +96,11 @@ def _worker(proc: Process, cfg: Config) -> None:
         rs = scan_sub.recv(timeout=SCAN_WAIT_S)
         if rs is not None:
             proc.health.input("scan")
+            lag_max_s = max(lag_max_s, (time.time_ns() - rs.msg.stamp_ns) / 1e9)
             for o in pipe.on_scan(rs.msg, time.monotonic_ns()):
                 pub.put(o)
                 proc.health.output("observation")
-                log.info("observation %s id=%d x=%.2f y=%.2f depth=%.1fmm area=%.3fm2 coverage=%.2f conf=%.2f",
-                         o.status, o.track_id, o.position_m[0], o.position_m[1], (o.depth_max_m or 0) * 1000,
-                         o.area_m2 or 0, o.coverage, o.confidence)  # fmt: skip
+                _log_observation(o)
         for kind, msg in pipe.errors:
             proc.health.error(kind, msg)
             log.warning("%s: %s", kind, msg)
@@ -111,12 +116,47 @@ def _worker(proc: Process, cfg: Config) -> None:
         now = time.monotonic()
         if now - last_status >= STATUS_PERIOD_S:
             last_status = now
-            _status(proc, pipe, mount_checked, now - last_frame_mono if frame_sub is not None else None)
+            _status(proc, pipe, mount_checked, now - last_frame_mono if frame_sub is not None else None,
+                    scan_sub.dropped)  # fmt: skip
+    drained = _drain_backlog(proc, pipe, scan_sub, pub)
+    c = pipe.counters
+    if drained:
+        log.info("fusion stopping: %d buffered scans processed", drained)
+    log.info("fusion stopping: sweeps=%d scans_dropped=%d lag_max=%.2fs provisional=%d final=%d no_odometry=%d "
+             "bad_scan=%d ground_failed=%d", c.sweeps, scan_sub.dropped, lag_max_s, c.provisional, c.final,
+             c.no_odometry, c.bad_scan, c.ground_failed)  # fmt: skip
 
 
-def _status(proc: Process, pipe: FusionPipeline, mount_checked: bool, frame_age_s: float | None) -> None:
+def _drain_backlog(proc: Process, pipe: FusionPipeline, scan_sub: Subscription[LidarScan],
+                   pub: Publication[Observation]) -> int:  # fmt: skip
+    """At stop, the scans already received and not yet processed (the service ran behind): processed while
+    STOP_DRAIN_S lasts, so a pothole the vehicle has just passed is still measured. The number processed."""
+    deadline = time.monotonic() + STOP_DRAIN_S
+    n = 0
+    while time.monotonic() < deadline:
+        rs = scan_sub.recv(timeout=0)
+        if rs is None:
+            break
+        n += 1
+        for o in pipe.on_scan(rs.msg, time.monotonic_ns()):
+            pub.put(o)
+            proc.health.output("observation")
+            _log_observation(o)
+    return n
+
+
+def _log_observation(o: Observation) -> None:
+    log.info("observation %s id=%d x=%.2f y=%.2f depth=%.1fmm area=%.3fm2 coverage=%.2f conf=%.2f", o.status,
+             o.track_id, o.position_m[0], o.position_m[1], (o.depth_max_m or 0) * 1000, o.area_m2 or 0, o.coverage,
+             o.confidence)  # fmt: skip
+
+
+def _status(proc: Process, pipe: FusionPipeline, mount_checked: bool, frame_age_s: float | None,
+            scans_dropped: int = 0) -> None:  # fmt: skip
     c = pipe.counters
     notes = []
+    if scans_dropped:
+        notes.append(f"{scans_dropped} scans dropped (fell behind: the map has gaps)")
     clock = pipe.lidar_clock
     if clock in ("host", "device"):
         notes.append(f"LiDAR clock {clock} (no PPS: host receipt time)")
@@ -125,8 +165,8 @@ def _status(proc: Process, pipe: FusionPipeline, mount_checked: bool, frame_age_
     if frame_age_s is not None and frame_age_s > 2.0:
         notes.append("no camera frames (observations without evidence)")
     degraded = bool(notes) or c.clock_mismatch > 0
-    text = (f"sweeps={c.sweeps} mapped={c.points_mapped} provisional={c.provisional} final={c.final} "
-            f"odometry={pipe.odo.source} lidar_clock={clock} tiles={len(pipe.map.tiles)}")  # fmt: skip
+    text = (f"sweeps={c.sweeps} dropped={scans_dropped} mapped={c.points_mapped} provisional={c.provisional} "
+            f"final={c.final} odometry={pipe.odo.source} lidar_clock={clock} tiles={len(pipe.map.tiles)}")  # fmt: skip
     if notes:
         text += "; " + "; ".join(notes)
     if not pipe.odo.ready or c.sweeps == 0:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from edge.config import load_config, shipped_config_path
-from edge.messages import LidarScan
+from edge.messages import LidarScan, Observation
 from services.fusion_pipeline.background import road_surface
 from services.fusion_pipeline.egomotion import Odometry
 from services.fusion_pipeline.ground import mount_from_sensor_points
@@ -47,22 +47,30 @@ def _run(
         for f in st.fixes:
             pipe.on_fix(f)
         scan = mutate_scan(st.scan) if mutate_scan else st.scan
-        for o in pipe.on_scan(scan):
-            if o.status == "final":
-                t = (o.stamp_ns - d.start_ns) / 1e9
-                e, n = d.world_of_vehicle(t, o.position_m[0], o.position_m[1])
-                lat, lon = d.anchor.to_latlon(e, n)
-                found.append(
-                    {
-                        "lat": float(lat),
-                        "lon": float(lon),
-                        "depth_max_m": o.depth_max_m,
-                        "area_m2": o.area_m2,
-                        "volume_m3": o.volume_m3,
-                        "severity_fhwa": o.severity_fhwa,
-                    }
-                )
+        found += _finals(d, pipe.on_scan(scan))
     return found, pipe
+
+
+def _finals(d: SimDrive, observations: list[Observation]) -> list[dict[str, Any]]:
+    """The final observations placed in the world with the drive's true trajectory (matcher's found items)."""
+    out = []
+    for o in observations:
+        if o.status != "final":
+            continue
+        t = (o.stamp_ns - d.start_ns) / 1e9
+        e, n = d.world_of_vehicle(t, o.position_m[0], o.position_m[1])
+        lat, lon = d.anchor.to_latlon(e, n)
+        out.append(
+            {
+                "lat": float(lat),
+                "lon": float(lon),
+                "depth_max_m": o.depth_max_m,
+                "area_m2": o.area_m2,
+                "volume_m3": o.volume_m3,
+                "severity_fhwa": o.severity_fhwa,
+            }
+        )
+    return out
 
 
 def _recall(d: SimDrive, found: list[dict[str, Any]]) -> tuple[int, int, int]:
@@ -138,6 +146,30 @@ def test_a_lagging_service_is_not_a_clock_mismatch(drive: tuple[SimDrive, list[S
             found += sum(1 for o in obs if o.status == "final")
     assert pipe.counters.clock_mismatch == 0
     assert found >= 1
+
+
+def test_a_service_catching_up_on_queued_scans_skips_no_road(drive: tuple[SimDrive, list[SimStep]]) -> None:
+    """A loaded CPU: scans queue for 1.5 s and are then processed in one burst, while the speed samples were
+    drained as they came (the odometry runs ahead of the sweeps). The bands follow each sweep's own travel, so
+    every stretch of road is still examined; judged by the newest speed sample they would run once a burst."""
+    d, steps = drive
+    pipe = FusionPipeline.from_config(d.cfg)
+    found: list[dict[str, Any]] = []
+    queued: list[LidarScan] = []
+    for i, st in enumerate(steps):
+        for s in st.speeds:
+            pipe.on_speed(s)
+        for f in st.fixes:
+            pipe.on_fix(f)
+        queued.append(st.scan)
+        if len(queued) == 15 or i == len(steps) - 1:
+            for sc in queued:
+                found += _finals(d, pipe.on_scan(sc))
+            queued.clear()
+    in_order, _ = _run(d, steps)
+    matched, n_truth, _fp = _recall(d, found)
+    assert n_truth >= 1 and matched == n_truth
+    assert len(found) == len(in_order)
 
 
 def test_bad_scan_is_counted_not_fatal(drive: tuple[SimDrive, list[SimStep]]) -> None:

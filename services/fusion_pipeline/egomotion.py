@@ -42,6 +42,7 @@ class Odometry:
         self._yaw: deque[float] = deque()
         self._v: deque[float] = deque()
         self._w: deque[float] = deque()
+        self._s: deque[float] = deque()  # distance travelled at each knot
         self._arrays: tuple[np.ndarray, ...] | None = None
         self.last_can_ns: int | None = None
         self._last_course: tuple[int, float] | None = None
@@ -60,7 +61,8 @@ class Odometry:
     def _append(self, t_ns: int, v: float, w: float) -> None:
         if not self._t:
             self._t.append(t_ns)
-            for d, val in ((self._x, 0.0), (self._y, 0.0), (self._yaw, 0.0), (self._v, v), (self._w, w)):
+            for d, val in ((self._x, 0.0), (self._y, 0.0), (self._yaw, 0.0), (self._v, v), (self._w, w),
+                           (self._s, 0.0)):  # fmt: skip
                 d.append(val)
             self._arrays = None
             return
@@ -76,9 +78,10 @@ class Odometry:
         self._v.append(v)
         self._w.append(w)
         self.distance_m += abs(vm * dt)
+        self._s.append(self.distance_m)
         while len(self._t) > 2 and t_ns - self._t[0] > self.history_ns:
             self._t.popleft()
-            for d in (self._x, self._y, self._yaw, self._v, self._w):
+            for d in (self._x, self._y, self._yaw, self._v, self._w, self._s):
                 d.popleft()
         self._arrays = None
 
@@ -132,18 +135,31 @@ class Odometry:
         a = self._as_arrays()
         return float(np.interp(t_ns, a[0], a[4]))
 
+    def distance_at(self, t_ns: int) -> float:
+        """Distance travelled up to ``t_ns`` (interpolated between knots, extrapolated after the last like
+        :meth:`pose_at`). A consumer that runs behind its speed samples (a sweep processed late) measures its
+        travel with this, not with :attr:`distance_m`, which is the travel up to the newest sample."""
+        if not self._t:
+            return 0.0
+        a = self._as_arrays()
+        t, s = a[0], a[6]
+        if t_ns > t[-1]:
+            dt = min(t_ns - int(t[-1]), self.max_extrapolate_ns) * NS
+            return float(s[-1]) + abs(float(a[4][-1])) * dt
+        return float(np.interp(float(t_ns - t[0]), (t - t[0]).astype(np.float64), s))
+
     def _as_arrays(self) -> tuple[np.ndarray, ...]:
         if self._arrays is None:
             t = np.asarray(self._t, dtype=np.int64)
             self._arrays = (t, np.asarray(self._x), np.asarray(self._y), np.asarray(self._yaw),
-                            np.asarray(self._v), np.asarray(self._w))  # fmt: skip
+                            np.asarray(self._v), np.asarray(self._w), np.asarray(self._s))  # fmt: skip
         return self._arrays
 
     def pose_at(self, t_ns: np.ndarray | int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, yaw) at the given times; before the first knot the first pose, after the last extrapolated."""
         if not self._t:
             raise ValueError("odometry has no speed sample yet")
-        t, x, y, yaw, v, w = self._as_arrays()
+        t, x, y, yaw, v, w, _s = self._as_arrays()
         q = np.atleast_1d(np.asarray(t_ns, dtype=np.int64))
         rel = (q - t[0]).astype(np.float64)
         tr = (t - t[0]).astype(np.float64)

@@ -202,14 +202,17 @@ class FusionPipeline:
         self.last_pose = sw.pose_ref
         self.last_t_ref_ns = sw.t_ref_ns
         out: list[Observation] = []
+        # the travel up to this sweep, not up to the newest speed sample: a service running behind its inputs
+        # (scans queued on a busy CPU) would otherwise skip stretches of road as it catches up
+        distance = self.odo.distance_at(sw.t_ref_ns)
         for name, band in self.bands.items():
             if name == "provisional" and not self.cfg.provisional:
                 continue
-            if self.odo.distance_m < self.cfg.warmup_m:
+            if distance < self.cfg.warmup_m:
                 continue  # the band has not been seen from afar yet (the map starts empty)
-            travelled = self.odo.distance_m - band.last_distance
+            travelled = distance - band.last_distance
             if travelled >= self.cfg.stride_m:
-                band.last_distance = self.odo.distance_m
+                band.last_distance = distance
                 out.extend(self._run_band(name, band, min(travelled, 2 * self.cfg.stride_m), msg.clock, mono_ns))
         return out
 

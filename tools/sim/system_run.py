@@ -28,6 +28,7 @@ import tomli_w
 from edge import keys
 from edge.bus import Bus
 from edge.config import Config, load_config, shipped_config_path
+from edge.priority import apply_nice
 from tools.sim import bus_record
 from tools.sim.found import found_from_queue, track_offline
 
@@ -142,8 +143,9 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
             for name, argv in _processes(cfg):
                 f = (logs / f"{name}.log").open("wb")
                 cmd = [sys.executable, "-m", "edge", *argv, "--config", str(config)]
-                procs.append(Started(name, subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                                            stderr=f)))  # fmt: skip
+                popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=f)
+                apply_nice(name, popen.pid)  # the camera services give way to fusion as systemd's units do
+                procs.append(Started(name, popen))
                 f.close()
             want = {keys.liveliness(cfg.vehicle.id, p.name) for p in procs}
             deadline = time.monotonic() + START_TIMEOUT_S
