@@ -123,3 +123,21 @@ def test_commit_comes_from_git() -> None:
     commit = measured.git_commit()
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     assert commit == (head.stdout.strip() or None)
+
+
+def test_goal_class_table_scores_the_brief_goals_and_splits_water() -> None:
+    """The goal class leaves out the small pothole (0.2 m), splits dry from water-filled, and counts a depth as
+    within the goal by 5 mm or by 10 %; the fusion label names detector boxes only when the run used them."""
+    ev = eval_result()
+    rows = [r for r in ev["potholes"] if r["pipeline"] == "fusion"]
+    goal = [r for r in rows if r["diameter_m"] >= 0.3]
+    assert len(goal) == 4 and all(r["matched"] for r in goal)
+    for r, (mm, pct, water) in zip(goal, ((3.0, 30.0, False), (12.0, 9.0, False), (12.0, 15.0, True),
+                                          (-40.0, -50.0, True)), strict=True):  # fmt: skip
+        r["depth_err_mm"], r["depth_err_pct"], r["water_filled"] = mm, pct, water
+    table = "\n".join(measured.goal_table(ev))
+    assert "| fusion (LiDAR): goal class | 4 | 1.000 (0.51-1.00) | 16.8 mm / 26.0 % | 50.0 % |" in table
+    assert "| fusion (LiDAR): dry | 2 | 1.000 (0.34-1.00) | 7.5 mm / 19.5 % | 100.0 % |" in table
+    assert "| fusion (LiDAR): water-filled | 2 | 1.000 (0.34-1.00) | 26.0 mm / 32.5 % | 0.0 % |" in table
+    ev["detector"] = True
+    assert "fusion (LiDAR + detector boxes): goal class" in "\n".join(measured.goal_table(ev))

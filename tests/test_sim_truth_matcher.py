@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -160,3 +161,25 @@ def test_eval_command_truth_found(tmp_path: Path, default_truth: dict) -> None:
     out = subprocess.run([sys.executable, "-m", "edge", "eval", "--truth", str(tp), "--found", str(bad)],
                          capture_output=True, text=True, cwd=ROOT, timeout=60)  # fmt: skip
     assert out.returncode == 2 and "item 0" in out.stderr and "'lat'" in out.stderr
+
+
+def test_shape_iou_leaves_out_the_placement_error_and_nothing_else(default_truth: dict) -> None:
+    """Outlines shifted 0.3 m east (a GNSS offset): the placed IoU drops, the shape IoU stays ~1; outlines grown
+    by 30 % about their centre: both drop (the outline itself is wrong)."""
+    shifted = perfect(default_truth)
+    grown = perfect(default_truth)
+    dlon = 0.3 / (111_320.0 * math.cos(math.radians(default_truth["potholes"][0]["lat"])))
+    for f, g in zip(shifted, grown, strict=True):
+        f["lon"] += dlon
+        f["outline"] = [[la, lo + dlon] for la, lo in f["outline"]]
+        c_la = sum(p[0] for p in g["outline"]) / len(g["outline"])
+        c_lo = sum(p[1] for p in g["outline"]) / len(g["outline"])
+        g["outline"] = [[c_la + 1.3 * (la - c_la), c_lo + 1.3 * (lo - c_lo)] for la, lo in g["outline"]]
+    s = matcher.summarise([matcher.match(default_truth, shifted)])
+    assert s["matched"] >= 10
+    assert s["shape_iou_mean"] > 0.97 and s["iou_mean"] < 0.6
+    g = matcher.summarise([matcher.match(default_truth, grown)])
+    assert g["matched"] == len(grown)
+    assert g["shape_iou_mean"] == pytest.approx(1 / 1.69, abs=0.03) and g["iou_mean"] == pytest.approx(
+        1 / 1.69, abs=0.03
+    )

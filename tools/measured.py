@@ -19,12 +19,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tools.sim.matcher import wilson
+
 log = logging.getLogger("tools.measured")
 
 ROOT = Path(__file__).resolve().parents[1]
 HEADING = "## Measured"
-PIPELINE_NAMES = {"fusion": "fusion (LiDAR + camera boxes)", "mono": "mono (camera only)",
-                  "both": "both (the tracker's queue)"}  # fmt: skip
+PIPELINE_NAMES = {"fusion": "fusion (LiDAR)", "mono": "mono (camera only)", "both": "both (the tracker's queue)"}
+WITH_DETECTOR = {"fusion": "fusion (LiDAR + detector boxes)", "mono": "mono (camera, detector boxes)"}
+# the brief's accuracy goals hold for potholes at least this wide and deep
+GOAL_DIAMETER_M = 0.30
+GOAL_DEPTH_M = 0.025
+GOAL_DEPTH_ERR_MM = 5.0
+GOAL_DEPTH_ERR_PCT = 10.0
 SIZE_ORDER = ("small", "medium", "large")
 FULL_SET_PER_SPEED = 100  # the brief's accuracy targets are over >= 100 potholes per speed
 PLOTS = (
@@ -94,6 +101,13 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return out
 
 
+def pipeline_name(ev: dict[str, Any], p: str) -> str:
+    """The pipeline's label as it ran: with detector boxes only when the evaluation's config enabled them."""
+    if ev.get("detector") and p in WITH_DETECTOR:
+        return WITH_DETECTOR[p]
+    return PIPELINE_NAMES.get(p, p)
+
+
 def _ordered(d: dict[str, Any]) -> list[tuple[str, Any]]:
     """Pipelines in the order fusion, mono, both, then any other."""
     order = list(PIPELINE_NAMES)
@@ -102,7 +116,7 @@ def _ordered(d: dict[str, Any]) -> list[tuple[str, Any]]:
 
 def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str]:
     if fig is None:
-        return [label, speed, "not run (service absent or nothing found)", *["–"] * 11]
+        return [label, speed, "not run (service absent or nothing found)", *["–"] * 12]
     return [
         label, speed, str(fig.get("truth", "–")),
         _frac_ci(fig.get("recall"), fig.get("recall_ci")),
@@ -112,6 +126,7 @@ def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str
         _num(fig.get("volume_err_pct_mean"), "{:.1f}", " %"),
         _num(fig.get("area_err_pct_mean"), "{:.1f}", " %"),
         _num(fig.get("iou_mean")),
+        _num(fig.get("shape_iou_mean")),
         _pct_of(fig.get("severity_fhwa_agreement")),
         _num(fig.get("position_err_m_mean"), "{:.2f}", " m"),
         str(fig.get("duplicates", "–")),
@@ -122,12 +137,12 @@ def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str
 
 def accuracy_table(ev: dict[str, Any]) -> list[str]:
     header = ["pipeline", "mph", "potholes", "recall (95 % CI)", "precision (95 % CI)", "depth error", "volume error",
-              "area error", "IoU", "FHWA agreement", "position error", "duplicates", "false positives",
-              "score-depth Spearman"]  # fmt: skip
+              "area error", "IoU", "shape IoU", "FHWA agreement", "position error", "duplicates",
+              "false positives", "score-depth Spearman"]  # fmt: skip
     rows: list[list[str]] = []
     by_speed = ev.get("by_speed") or {}
     for p, fig in _ordered(ev.get("pipelines") or {}):
-        label = PIPELINE_NAMES.get(p, p)
+        label = pipeline_name(ev, p)
         for s in ev.get("speeds_mph") or []:
             key = f"{float(s):g}"
             if fig is not None and key in by_speed and p in by_speed[key]:
@@ -146,12 +161,64 @@ def size_table(ev: dict[str, Any]) -> list[str]:
             if not c:
                 continue
             rows.append([
-                PIPELINE_NAMES.get(p, p), name, str(c.get("truth", "–")),
+                pipeline_name(ev, p), name, str(c.get("truth", "–")),
                 _frac_ci(c.get("recall"), c.get("recall_ci")),
                 f"{_num(c.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
                 f"{_num(c.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
                 _num(c.get("volume_err_pct_mean"), "{:.1f}", " %"),
                 _pct_of(c.get("severity_fhwa_agreement")),
+            ])  # fmt: skip
+    return _table(header, rows)
+
+
+def _mean_abs(rows: list[dict[str, Any]], key: str) -> float | None:
+    v = [abs(float(r[key])) for r in rows if isinstance(r.get(key), int | float)]
+    return sum(v) / len(v) if v else None
+
+
+def goal_rows(ev: dict[str, Any]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """Per pipeline, the per-pothole rows of the goal class (>= 0.3 m across, >= 25 mm deep): all, dry, water."""
+    out: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for r in ev.get("potholes") or []:
+        d, dep = r.get("diameter_m"), r.get("depth_true_m")
+        if not isinstance(d, int | float) or not isinstance(dep, int | float):
+            continue
+        if d < GOAL_DIAMETER_M or dep < GOAL_DEPTH_M:
+            continue
+        g = out.setdefault(str(r.get("pipeline")), {"goal class": [], "dry": [], "water-filled": []})
+        g["goal class"].append(r)
+        g["water-filled" if r.get("water_filled") else "dry"].append(r)
+    return out
+
+
+def _within_depth_goal(r: dict[str, Any]) -> bool:
+    mm, pct = r.get("depth_err_mm"), r.get("depth_err_pct")
+    return (isinstance(mm, int | float) and abs(mm) <= GOAL_DEPTH_ERR_MM) or (
+        isinstance(pct, int | float) and abs(pct) <= GOAL_DEPTH_ERR_PCT
+    )
+
+
+def goal_table(ev: dict[str, Any]) -> list[str]:
+    """The brief's goal class scored against the brief's goals, split dry / water-filled (a LiDAR sees the water's
+    surface, a camera its reflection: the depth under water is not measured)."""
+    header = ["pipeline", "potholes", "recall (95 % CI)", "depth error", "depth within 5 mm or 10 %",
+              "volume error", "FHWA agreement (95 % CI)"]  # fmt: skip
+    rows: list[list[str]] = []
+    for p, groups in _ordered(goal_rows(ev)):
+        for name, rs in groups.items():
+            if not rs:
+                continue
+            hit = [r for r in rs if r.get("matched")]
+            sev = [r.get("severity_found") == r.get("severity_true") for r in hit if r.get("severity_found")]
+            within = [_within_depth_goal(r) for r in hit if r.get("depth_err_mm") is not None]
+            rows.append([
+                f"{pipeline_name(ev, p)}: {name}", str(len(rs)),
+                _frac_ci(len(hit) / len(rs), wilson(len(hit), len(rs))),
+                f"{_num(_mean_abs(hit, 'depth_err_mm'), '{:.1f}', ' mm')} / "
+                f"{_num(_mean_abs(hit, 'depth_err_pct'), '{:.1f}', ' %')}",
+                _pct_of(sum(within) / len(within) if within else None),
+                _num(_mean_abs(hit, "volume_err_pct"), "{:.1f}", " %"),
+                _frac_ci(sum(sev) / len(sev), wilson(sum(sev), len(sev))) if sev else "–",
             ])  # fmt: skip
     return _table(header, rows)
 
@@ -174,7 +241,8 @@ def published_table(ev: dict[str, Any], bench: dict[str, Any]) -> list[str]:
     def n(fig: dict[str, Any]) -> str:
         return f"{fig.get('matched', 0)} of {fig.get('truth', 0)} potholes matched" if fig else "not run"
 
-    pan = (f"fusion: IoU {_num(fusion.get('iou_mean'))}, volume error "
+    pan = (f"fusion: shape IoU {_num(fusion.get('shape_iou_mean'))} (placed by GNSS: "
+           f"{_num(fusion.get('iou_mean'))}), volume error "
            f"{_num(fusion.get('volume_err_pct_mean'), '{:.1f}', ' %')} ({n(fusion)})")  # fmt: skip
     talha = "; ".join(
         f"{p}: depth error {_num(f.get('depth_err_pct_mean'), '{:.1f}', ' %')}, FHWA agreement "
@@ -263,8 +331,11 @@ def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty
     at = f"`{commit}`" if commit else "an unknown commit (not a git checkout)"
     if dirty:
         at += " with uncommitted changes"
-    ran_at = [f"the {what} ran at `{c}`" for what, c in (("evaluation", ev.get("commit")),
-                                                           ("benchmarks", bench.get("commit"))) if c and c != commit]
+    ran_at = [
+        f"the {what} ran at `{c}`"
+        for what, c in (("evaluation", ev.get("commit")), ("benchmarks", bench.get("commit")))
+        if c and c != commit
+    ]
     if ran_at and commit:
         at += f" ({'; '.join(ran_at)})"
     per_speed = (ev.get("drives_per_speed") or 0) * (ev.get("potholes_per_drive") or 0)
@@ -276,7 +347,8 @@ def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty
         HEADING,
         "",
         f"Generated by `tools/measured.py` at commit {at}, from the two commands below"
-        + (f" (this machine: {cores} cores)" if cores else "") + ". Simulated drives (`docs/sim.md`): accuracy "
+        + (f" (this machine: {cores} cores)" if cores else "")
+        + ". Simulated drives (`docs/sim.md`): accuracy "
         "is scored against the simulator's exact truth; fractions with 95 % Wilson intervals.",
         "",
         f"### Accuracy: `{ecmd}`",
@@ -284,10 +356,22 @@ def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty
         f"{ev.get('drives_per_speed')} random drive(s) per speed, {per_speed or '?'} potholes per speed; sensors "
         f"rendered: {', '.join(ev.get('rendered') or [])}. Depth error is of the maximum depth; errors are mean "
         "absolute over matched potholes."
-        + (" **A small run: the full evaluation (`make eval`) has >= 100 potholes per speed.**"
-           if per_speed < FULL_SET_PER_SPEED else ""),
+        + (
+            " **A small run: the full evaluation (`make eval`) has >= 100 potholes per speed.**"
+            if per_speed < FULL_SET_PER_SPEED
+            else ""
+        ),
         "",
         *accuracy_table(ev),
+        "",
+        "Shape IoU compares the outlines with their centroids made to coincide (the outline alone); IoU as placed "
+        "includes the GNSS placement error, which the simulated receiver's 0.5 m bias per axis dominates.",
+        "",
+        f"The brief's goal class (>= {GOAL_DIAMETER_M * 1000:.0f} mm across and >= {GOAL_DEPTH_M * 1000:.0f} mm "
+        "deep), against its goals (recall >= 95 %, depth error <= 5 mm or 10 %, volume error <= 10 %, FHWA "
+        "agreement >= 95 %); precision is the table's above (a found pothole outside the class is still a pothole):",
+        "",
+        *goal_table(ev),
         "",
         "By size class (small < 0.3 m <= medium < 0.75 m <= large, mean plan diameter):",
         "",
@@ -388,8 +472,16 @@ def main(argv: list[str] | None = None) -> int:
     root = readme.resolve().parent
     commit = args.commit or git_commit(root)
     plots_present = sorted(p.name for p in (root / args.plots).glob("*.png")) if args.plots else []
-    text = section(ev, bench, commit, False if args.commit else git_dirty(root), args.plots, plots_present,
-                   _shown(args.eval, root), _shown(args.bench, root))
+    text = section(
+        ev,
+        bench,
+        commit,
+        False if args.commit else git_dirty(root),
+        args.plots,
+        plots_present,
+        _shown(args.eval, root),
+        _shown(args.bench, root),
+    )
     if args.stdout:
         sys.stdout.write(text)
         return 0

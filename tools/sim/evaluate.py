@@ -80,6 +80,7 @@ def pothole_rows(tr: dict[str, Any], found: list[dict[str, Any]], res: matcher.M
             "volume_err_pct": _signed_pct(f.get("volume_m3"), t["volume_m3"]),
             "position_err_m": pair.position_err_m if pair is not None else None,
             "iou": pair.iou if pair is not None else None,
+            "shape_iou": pair.shape_iou if pair is not None else None,
         }
         rows.append(row)
     return rows
@@ -212,6 +213,7 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
         "speeds_mph": speeds,
         "drives_per_speed": args.drives,
         "rendered": list(sensors),
+        "detector": bool(cfg.detector.enabled),  # fusion with detector boxes, mono on them (else motion-depth ROIs)
         "pipelines": figures,
         "by_speed": speed_figures,
         "by_size": {p: size_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},

@@ -48,6 +48,7 @@ class Pair:
     severity_agrees: bool | None
     iou: float | None
     found_index: int | None = None  # the paired item's index in the found list
+    shape_iou: float | None = None  # IoU with the two outlines' centroids made to coincide (placement left out)
 
 
 @dataclass
@@ -109,6 +110,23 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return inter / union if union else 0.0
 
 
+def _centroid(poly: np.ndarray) -> np.ndarray:
+    """Area centroid of a simple polygon (the vertex mean when it is degenerate)."""
+    x, y = poly[:, 0], poly[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cr = x * yn - xn * y
+    a = cr.sum() / 2.0
+    if abs(a) < 1e-12:
+        return np.asarray(poly.mean(axis=0), dtype=float)
+    return np.array([((x + xn) * cr).sum() / (6.0 * a), ((y + yn) * cr).sum() / (6.0 * a)])
+
+
+def shape_iou(found: np.ndarray, true: np.ndarray) -> float:
+    """IoU of the outlines once their centroids coincide: the outline's size and shape without the placement
+    error (GNSS). Pan et al.'s IoU is of this kind: their clouds were measured in the cloud's own frame."""
+    return iou(found - _centroid(found) + _centroid(true), true)
+
+
 def _pct(found: Any, true: float) -> float | None:
     if not isinstance(found, int | float) or true <= 0:
         return None
@@ -168,6 +186,7 @@ def match(truth: dict[str, Any], found: list[dict[str, Any]], gate_m: float = GA
             severity_agrees=None if sev == "<absent>" else sev == p.get("severity_fhwa"),
             iou=float(ious[i, j]) if f_poly[i] is not None else None,
             found_index=i,
+            shape_iou=shape_iou(fpoly, t_poly[j]) if (fpoly := f_poly[i]) is not None else None,
         ))  # fmt: skip
     for i in range(len(found)):
         if i in paired_f:
@@ -238,6 +257,7 @@ def summarise(results: list[MatchResult]) -> dict[str, Any]:
         "severity_fhwa_agreement": sum(sev) / len(sev) if sev else None,
         "position_err_m_mean": _mean([p.position_err_m for p in pairs]),
         "iou_mean": _mean([p.iou for p in pairs]),
+        "shape_iou_mean": _mean([p.shape_iou for p in pairs]),
         "duplicates": sum(r.duplicates for r in results),
         "matched": matched,
         "truth": truth,
