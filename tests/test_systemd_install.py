@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -210,3 +211,37 @@ def test_security_exposure_at_most_2_5(tmp_path: Path, full_config: Path) -> Non
     assert len(table) == 9
     worst = {u: e for u, e in table.items() if e > MAX_EXPOSURE}
     assert not worst, worst
+
+
+def test_units_give_way_as_edge_priority_says() -> None:
+    """Each unit's Nice= is the niceness edge/priority.py gives its process (the simulated runs apply the same
+    table): the camera services and sync give way, fusion and the drivers do not."""
+    from edge.priority import NICE, nice_of
+
+    units = Path(__file__).resolve().parents[1] / "systemd"
+    seen = set()
+    for unit in sorted(units.glob("pothole-*.service")):
+        stem = unit.name.removeprefix("pothole-").removesuffix(".service").removesuffix("@")
+        process = f"service-{stem}" if not stem.startswith("driver-") else stem
+        nice = re.findall(r"^Nice=(-?\d+)$", unit.read_text(), flags=re.M)
+        assert (int(nice[0]) if nice else 0) == nice_of(process), unit.name
+        seen.add(process)
+    assert set(NICE) <= seen
+    assert nice_of("service-fusion") == 0 and nice_of("service-mono") > 0
+
+
+def test_apply_nice_lowers_a_child_and_leaves_fusion_alone() -> None:
+    from edge.priority import apply_nice
+
+    kids = {name: subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+            for name in ("service-mono", "service-fusion")}  # fmt: skip
+    try:
+        for name, p in kids.items():
+            apply_nice(name, p.pid)
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, kids["service-mono"].pid) == min(base + 5, 19)
+        assert os.getpriority(os.PRIO_PROCESS, kids["service-fusion"].pid) == base
+    finally:
+        for p in kids.values():
+            p.kill()
+            p.wait()
