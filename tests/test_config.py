@@ -73,11 +73,13 @@ def test_cross_checks_name_the_key() -> None:
     tree["lidar"]["roof"]["data_port"] = 70000
     tree["detector"] = {"enabled": True}
     tree["mono"] = {"w_depth": 0.9}
+    tree.setdefault("fusion", {})["metal_brightness"] = 0.8
     found = problems(tree)
     assert any(p.startswith("bus.endpoints.driver-gps-main: missing") for p in found), found
     assert any(p.startswith("lidar.roof.data_port: port 70000") for p in found), found
     assert any(p.startswith("detector.model: required") for p in found), found
     assert any(p.startswith("mono.w_depth: the four severity weights must sum to 1") for p in found), found
+    assert any(p.startswith("fusion.metal_brightness: 0.8 must be 0 (off) or above 1") for p in found), found
 
 
 def test_bad_toml_and_missing_file() -> None:

@@ -19,6 +19,7 @@ import pytest
 
 from edge.config import load_config, shipped_config_path
 from edge.messages import Array, CameraFrame, DetectionBoxes, Observation
+from services.fusion_pipeline.boxes import BOX_REPORT_DEPTH_M
 from services.fusion_pipeline.evidence import MIN_AREA_PX, Projector
 from services.fusion_pipeline.pipeline import FusionPipeline
 from tools.fusion_sim import SimDrive, SimStep
@@ -236,7 +237,7 @@ def test_truth_boxes_confirm_the_geometric_candidates(drive: Drive, camera_run: 
             assert math.hypot(p.cx - e, p.cy - n) < 0.8, (drive.feed.drive_time(fs), p.spec.id, o.method)
         if o.method == "box-kmeans":  # a hole measured in the box: as deep as reported, not deeper than the truth
             assert o.depth_max_m is not None
-            assert pipe.cfg.detect.report_depth_m <= o.depth_max_m <= p.spec.depth_m + 0.015
+            assert BOX_REPORT_DEPTH_M <= o.depth_max_m <= p.spec.depth_m + 0.015
         else:
             assert o.depth_max_m is None and o.area_m2 is None
 

@@ -79,8 +79,9 @@ def test_too_few_seen_cells_give_no_fit_and_the_volume_falls_back() -> None:
     assert abs(vol - float(d[mask].sum()) * STEP * STEP) < 1e-12
 
 
-def window_with(recess: np.ndarray, count: int = 6) -> Window:
-    """A 6 x 6 m map window of flat road (1 mm noise) with ``recess`` (depth, metres) pressed in at its centre."""
+def window_with(recess: np.ndarray, count: int = 6, recess_intensity: float = 25.0) -> Window:
+    """A 6 x 6 m map window of flat road (1 mm noise, intensity 25 like asphalt) with ``recess`` (depth, metres)
+    pressed in at its centre, returning ``recess_intensity``."""
     n = 120
     rng = np.random.default_rng(5)
     z = rng.normal(0.0, 0.001, (n, n))
@@ -88,14 +89,22 @@ def window_with(recess: np.ndarray, count: int = 6) -> Window:
     b = (n - recess.shape[1]) // 2
     z[a : a + recess.shape[0], b : b + recess.shape[1]] -= recess
     cnt = np.full((n, n), count, np.int32)
-    return Window(cnt, z, np.zeros_like(z), 0.0, 0.0, STEP, 0)
+    inten = np.full((n, n), 25.0)
+    inten[a : a + recess.shape[0], b : b + recess.shape[1]] = recess_intensity
+    return Window(cnt, z, np.zeros_like(z), inten, 0.0, 0.0, STEP, 0)
 
 
-def test_detect_rejects_a_shallow_drain_and_measures_a_bowl() -> None:
+def test_detect_rejects_drains_and_shallow_recesses_and_measures_a_bowl() -> None:
     drain = np.full((18, 8), 0.018)  # 0.9 x 0.4 m, 18 mm: a grate's mean depth
-    acc, rej = detect(window_with(drain), DetectConfig())
-    assert not acc
-    assert any(r.reason.startswith("shallow") for r in rej)
+    acc, rej = detect(window_with(drain, recess_intensity=60.0), DetectConfig())  # metal: bright
+    assert not acc and [r.reason.split(" ")[0] for r in rej] == ["bright"]
+    acc, rej = detect(window_with(drain), DetectConfig())  # the same recess in asphalt: its rectangle gives it away
+    assert not acc and [r.reason.split(" ")[0] for r in rej] == ["a"]
+    acc, rej = detect(window_with(drain, recess_intensity=60.0), DetectConfig(max_brightness=None))
+    assert not acc and [r.reason.split(" ")[0] for r in rej] == ["a"]
+    _, patch = bowl(depth_m=0.013)
+    acc, rej = detect(window_with(patch), DetectConfig())
+    assert not acc and rej and all(r.reason.startswith(("shallow", "depth")) for r in rej)
     _, d = bowl(depth_m=0.06)
     acc, _ = detect(window_with(d), DetectConfig())
     assert len(acc) == 1

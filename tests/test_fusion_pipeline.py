@@ -10,7 +10,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from edge.config import load_config, shipped_config_path
+from edge.config import Config, load_config, shipped_config_path
 from edge.messages import LidarScan, Observation
 from services.fusion_pipeline.background import road_surface
 from services.fusion_pipeline.egomotion import Odometry
@@ -36,8 +36,9 @@ def _run(
     *,
     mutate_scan: Callable[[LidarScan], LidarScan] | None = None,
     skip_speed: Callable[[float], bool] | None = None,
+    cfg: Config | None = None,
 ) -> tuple[list[dict[str, Any]], FusionPipeline]:
-    pipe = FusionPipeline.from_config(d.cfg)
+    pipe = FusionPipeline.from_config(cfg or d.cfg)
     found: list[dict[str, Any]] = []
     for st in steps:
         for s in st.speeds:
@@ -86,14 +87,40 @@ def test_finds_and_measures_the_potholes_of_a_drive(drive: tuple[SimDrive, list[
     d, steps = drive
     found, pipe = _run(d, steps)
     matched, n_truth, fp = _recall(d, found)
-    # the drain grate (a 20 mm recess, 0.9 x 0.4 m) of this drive is a known false positive (docs/fusion.md)
-    assert n_truth >= 1 and matched == n_truth and fp <= 1
+    # the drain grate (a 20 mm recess, 0.9 x 0.4 m) of this drive reads 22-25 mm deep: it is told from a pothole
+    # by its brightness (metal), below
+    assert n_truth >= 1 and matched == n_truth and fp == 0
+    assert pipe.counters.rejected.get("bright", 0) >= 1
     tr = truth.build(d.surface)
     r = matcher.match(tr, found)
     for p in r.pairs:
         assert p.position_err_m < 0.3
         assert p.depth_err_m is not None and abs(p.depth_err_m) < max(0.015, 0.35 * p.depth_true_m)
     assert pipe.counters.final == len(found) and pipe.counters.provisional >= 1
+
+
+@pytest.fixture(scope="module")
+def drain_drive() -> tuple[SimDrive, list[SimStep]]:
+    """A drive whose lane-edge drain grate reads 22-25 mm deep (above the report floor)."""
+    cfg = load_config(shipped_config_path())
+    d = SimDrive(random_scenario(3, 1, 30.0, length_m=60.0), cfg)
+    return d, list(d.steps())
+
+
+def test_a_drain_grate_is_told_from_a_pothole_by_its_brightness(drain_drive: tuple[SimDrive, list[SimStep]]) -> None:
+    """The grate (metal, returning ~2.4 x the asphalt's intensity) is rejected as bright; with the test off
+    ([fusion].metal_brightness = 0) the same drive reports it as a pothole, and finds the same potholes."""
+    d, steps = drain_drive
+    tr = truth.build(d.surface)
+    found, pipe = _run(d, steps)
+    r = matcher.match(tr, found)
+    assert r.false_positives == 0 and pipe.counters.rejected.get("bright", 0) >= 1
+    off = msgspec.structs.replace(d.cfg, fusion=msgspec.structs.replace(d.cfg.fusion, metal_brightness=0.0))
+    found_off, pipe_off = _run(d, steps, cfg=off)
+    r_off = matcher.match(tr, found_off)
+    assert r_off.false_positives_by_kind.get("drain", 0) >= 1
+    assert pipe_off.counters.rejected.get("bright", 0) == 0
+    assert {p.truth_id for p in r_off.pairs} == {p.truth_id for p in r.pairs} and len(r.pairs) >= 2
 
 
 def test_missing_packets_still_find_them(drive: tuple[SimDrive, list[SimStep]]) -> None:

@@ -166,6 +166,9 @@ class FusionConfig(Section):
     frame_buffer_s: float = 1.5  # frames kept for evidence and boxes
     ground_tolerance_m: float = 0.05  # LiDAR height from the road vs the config: a larger mismatch is a warning
     ground_tolerance_deg: float = 1.0  # ... and pitch/roll
+    # a recess returning this many times brighter than the road around it (median LiDAR intensity) is metal, a
+    # drain grate or a cover, and not reported; 0 turns the test off (a LiDAR whose intensity is not calibrated)
+    metal_brightness: float = 1.6
 
 
 class MonoConfig(Section):

@@ -101,6 +101,13 @@ def check_semantics(cfg: Config) -> list[Problem]:
             out.append(Problem("fusion.lidar", f"no lidar named {cfg.fusion.lidar!r}"))
         if cfg.fusion.camera and cfg.fusion.camera not in cfg.camera:
             out.append(Problem("fusion.camera", f"no camera named {cfg.fusion.camera!r}"))
+        if cfg.fusion.metal_brightness != 0 and not cfg.fusion.metal_brightness > 1.0:
+            out.append(
+                Problem(
+                    "fusion.metal_brightness",
+                    f"{cfg.fusion.metal_brightness} must be 0 (off) or above 1 (brighter than the road)",
+                )
+            )
     if cfg.mono.enabled:
         if cfg.mono.camera not in cfg.camera:
             out.append(Problem("mono.camera", f"no camera named {cfg.mono.camera!r}"))

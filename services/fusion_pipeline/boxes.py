@@ -10,8 +10,9 @@ road-plane point seen at the box's centre column, a quarter of its height above 
 
 The k-means split finds two elevation clusters in any set of points: on flat road the map's cells (a few
 millimetres of noise, ring-to-ring offsets near the vehicle) split into a "surface" and a "hole" 10-20 mm
-apart. A box's points measure a hole only when it is at least as deep as the geometric detector reports
-(``DetectConfig.report_depth_m``); a shallower split is flat road as far as the points can tell.
+apart. A box's points measure a hole only when it is at least ``BOX_REPORT_DEPTH_M`` (22 mm) deep; a shallower
+split is flat road as far as the points can tell (k-means on flat road's noise splits 8-9 mm ring offsets into a
+~17 mm "hole").
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
 VIEW_X_M = (3.0, 25.0)
 VIEW_HALF_WIDTH_M = 4.0
 SUPPORT_GATE_M = 0.8
+BOX_REPORT_DEPTH_M = 0.022
 
 
 @dataclass
@@ -100,7 +102,7 @@ class CameraView:
                     meas = measure_box_points(cells[sel], surface="plane")
                 except GeometryError:
                     meas = None
-                if meas is not None and meas.depth_max_m < pipe.cfg.detect.report_depth_m:
+                if meas is not None and meas.depth_max_m < BOX_REPORT_DEPTH_M:
                     meas = None  # the split of flat road's noise, not a hole
             if meas is not None:
                 vx, vy = float(meas.centroid_xy[0]), float(meas.centroid_xy[1])

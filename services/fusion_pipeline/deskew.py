@@ -34,6 +34,7 @@ class DeskewedSweep:
     pose_ref: tuple[float, float, float]  # odometry pose at t_ref_ns
     n_raw: int
     n_kept: int
+    keep: np.ndarray | None = None  # (n_raw,) bool: which of the sweep's points these are (their other fields)
 
 
 def to_vehicle(xyz_sensor: np.ndarray, r: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -59,7 +60,7 @@ def deskew(xyz_sensor: np.ndarray, t_offset_s: np.ndarray, stamp_ns: int, r: np.
     ref = odo.pose_at(t_ref)
     pose_ref = (float(ref[0][0]), float(ref[1][0]), float(ref[2][0]))
     if toff.size == 0:
-        return DeskewedSweep(np.zeros((0, 3)), t_ref, pose_ref, n_raw, 0)
+        return DeskewedSweep(np.zeros((0, 3)), t_ref, pose_ref, n_raw, 0, keep)
     b = np.minimum((toff / max(span, 1e-9) * TIME_BINS).astype(np.int64), TIME_BINS - 1)
     tb = stamp_ns + np.round((np.arange(TIME_BINS) + 0.5) / TIME_BINS * span * 1e9).astype(np.int64)
     bx, by, byaw = odo.pose_at(tb)
@@ -73,4 +74,4 @@ def deskew(xyz_sensor: np.ndarray, t_offset_s: np.ndarray, stamp_ns: int, r: np.
     out[:, 0] = rx[b] + c * x - s * y
     out[:, 1] = ry[b] + s * x + c * y
     out[:, 2] = p[:, 2]
-    return DeskewedSweep(out, t_ref, pose_ref, n_raw, int(out.shape[0]))
+    return DeskewedSweep(out, t_ref, pose_ref, n_raw, int(out.shape[0]), keep)

@@ -35,10 +35,10 @@ FLAT = Plane(normal=np.array([0.0, 0.0, 1.0]), offset=0.0)
 @dataclass(frozen=True)
 class DetectConfig:
     min_depth_m: float = 0.012
-    # recesses shallower than this are not reported: at the lane edge a drain's 20 mm grate, covers, joints and
-    # noise read 10-22 mm deep and cannot be told from a shallow pothole by shape on 1-6 points per cell; the
-    # potholes lost (< ~22 mm deep) are below the goal class (>= 25 mm)
-    report_depth_m: float = 0.022
+    # recesses shallower than this are not reported: joints and noise on plain road read 10-15 mm (drain grates,
+    # 22-25 mm, are told by their brightness, below); a water-filled pothole shows its water's surface, often
+    # 15-22 mm down, so the floor stays below that: 22 mm lost 13 of 30 water-filled goal-class potholes, 15 mm 4
+    report_depth_m: float = 0.015
     seed_depth_m: float = 0.010
     min_cells: int = 6
     min_width_m: float = 0.10  # joints and cracks are narrower
@@ -56,6 +56,9 @@ class DetectConfig:
     # the grown regions without spurs thinner than 3 cells: on 1-6 points per cell the growth leaks along noise
     # paths into the flat road around (area +10 % on average, outlines with tails)
     open_regions: bool = True
+    # a recess whose cells return brighter than the road around it by this factor (median cell intensities) is
+    # metal: a drain grate or a cover (asphalt, bare or broken, returns like the road). None: no such test
+    max_brightness: float | None = 1.6
     floor: FloorConfig = field(default_factory=FloorConfig)
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
 
@@ -100,6 +103,7 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     m_rows, n_cols = obs.shape
     kernel = np.ones((3, 3), np.uint8)
     low = lower_road(win, [p.mask for p in res.potholes], bg, cfg) if res.potholes else None
+    road_i = road_intensity(win, [p.mask for p in res.potholes]) if res.potholes else None
     for p in res.potholes:
         region = p.mask  # as grown (the coverage, the fill and the window-edge test are judged on it)
         fill = p.area_m2 / max(p.length_m * p.width_m, 1e-9)
@@ -116,7 +120,13 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
         if p.depth_max_m < cfg.min_depth_m:
             d.reason = f"depth {p.depth_max_m * 1000:.1f} mm < {cfg.min_depth_m * 1000:.0f} mm"
         elif p.depth_max_m < cfg.report_depth_m:
-            d.reason = f"shallow {p.depth_max_m * 1000:.1f} mm < {cfg.report_depth_m * 1000:.0f} mm (drain, cover)"
+            d.reason = f"shallow {p.depth_max_m * 1000:.1f} mm < {cfg.report_depth_m * 1000:.0f} mm (a joint, noise)"
+        elif (
+            cfg.max_brightness is not None
+            and road_i is not None
+            and (bright := brightness(win, region & obs, road_i)) > cfg.max_brightness
+        ):
+            d.reason = f"bright {bright:.2f} x the road > {cfg.max_brightness:.2f} (metal: a drain grate or a cover)"
         elif p.width_m < cfg.min_width_m:
             d.reason = f"width {p.width_m:.2f} m < {cfg.min_width_m:.2f} m (joint or crack)"
         elif p.length_m > cfg.max_length_m:
@@ -156,6 +166,28 @@ def floor_measured(p: PotholeMeasurement, depth: np.ndarray, obs: np.ndarray, co
     return replace(p, mask=mask, n_cells=p.n_cells + n_extra, area_m2=area, depth_max_m=dmax, volume_m3=vol,
                    depth_mean_m=vol / area if area > 0 else 0.0, severity_fhwa=fhwa_severity(max(dmax, 0.0), p.width_m),
                    severity_astm=astm_severity(max(dmax, 0.0), 0.5 * (p.length_m + p.width_m)))  # fmt: skip
+
+
+def road_intensity(win: Window, masks: list[np.ndarray]) -> float | None:
+    """Median return intensity of the window's observed road (the candidate regions, dilated, left out); None
+    when the sweeps carried no intensity."""
+    holes = np.zeros(win.count.shape, bool)
+    for m in masks:
+        holes |= m
+    holes = cv2.dilate(holes.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    v = win.intensity[win.observed & ~holes]
+    v = v[np.isfinite(v)]
+    if v.size < 20:
+        return None
+    med = float(np.median(v))
+    return med if med > 0 else None
+
+
+def brightness(win: Window, cells: np.ndarray, road_i: float) -> float:
+    """The region's median cell intensity over the road's."""
+    v = win.intensity[cells]
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) / road_i if v.size else 1.0
 
 
 LOW_ROAD = BackgroundConfig(box_m=2.6, passes=4, below_m=0.05, above_m=0.004)

@@ -2,10 +2,11 @@
 
 Cells of ``cell_m`` (5 cm) are grouped in square tiles of ``TILE`` x ``TILE`` cells held in a dict by tile index,
 so the map follows the vehicle anywhere in the plane (curves, turns) and costs memory only where it has seen
-road. Each cell holds (count, sum z, sum z^2); a sweep is added with one ``np.bincount`` per sum over the
+road. Each cell holds (count, sum z, sum z^2, sum intensity); a sweep is added with one ``np.bincount`` per sum over the
 sweep's bounding box of cells, then the box is added into the tiles it covers. Tiles farther than the map length
 from the vehicle are dropped. ``window`` gives a dense block of cells for the detector: count (the observed
-mask is count > 0), mean height and its standard deviation.
+mask is count > 0), mean height, its standard deviation and the mean return intensity (what the surface is
+made of: metal grates and covers return brighter than asphalt).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ class Tile:
     count: np.ndarray  # (TILE, TILE) int32
     sum_z: np.ndarray  # float64
     sum_z2: np.ndarray
+    sum_i: np.ndarray
     newest_ns: int = 0
 
 
@@ -33,6 +35,7 @@ class Window:
     count: np.ndarray
     mean: np.ndarray  # NaN where count == 0
     std: np.ndarray
+    intensity: np.ndarray  # mean return intensity; NaN where count == 0
     x0: float
     y0: float
     step: float
@@ -52,8 +55,10 @@ class LocalMap:
         self.tiles: dict[tuple[int, int], Tile] = {}
         self.points = 0
 
-    def add(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, stamp_ns: int = 0) -> int:
-        """Accumulate points (odometry frame); returns how many were added."""
+    def add(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, stamp_ns: int = 0,
+            intensity: np.ndarray | None = None) -> int:  # fmt: skip
+        """Accumulate points (odometry frame) and their return intensities (0 when not given); returns how many
+        were added."""
         if x.size == 0:
             return 0
         ix = np.floor(x / self.cell).astype(np.int64)
@@ -65,6 +70,8 @@ class LocalMap:
         cnt = np.bincount(key, minlength=size).reshape(nx, ny)
         sz = np.bincount(key, weights=z, minlength=size).reshape(nx, ny)
         sz2 = np.bincount(key, weights=z * z, minlength=size).reshape(nx, ny)
+        si = np.bincount(key, weights=np.asarray(intensity, dtype=np.float64), minlength=size).reshape(nx, ny) \
+            if intensity is not None else np.zeros((nx, ny))  # fmt: skip
         for tx in range(ix0 // TILE, (ix0 + nx - 1) // TILE + 1):
             for ty in range(iy0 // TILE, (iy0 + ny - 1) // TILE + 1):
                 a0, a1 = max(tx * TILE, ix0), min((tx + 1) * TILE, ix0 + nx)
@@ -75,11 +82,12 @@ class LocalMap:
                 t = self.tiles.get((tx, ty))
                 if t is None:
                     t = self.tiles[(tx, ty)] = Tile(np.zeros((TILE, TILE), np.int32), np.zeros((TILE, TILE)),
-                                                    np.zeros((TILE, TILE)))  # fmt: skip
+                                                    np.zeros((TILE, TILE)), np.zeros((TILE, TILE)))  # fmt: skip
                 sl = (slice(a0 - tx * TILE, a1 - tx * TILE), slice(b0 - ty * TILE, b1 - ty * TILE))
                 t.count[sl] += c.astype(np.int32)
                 t.sum_z[sl] += sz[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
                 t.sum_z2[sl] += sz2[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
+                t.sum_i[sl] += si[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
                 t.newest_ns = max(t.newest_ns, stamp_ns)
         self.points += int(x.size)
         return int(x.size)
@@ -101,6 +109,7 @@ class LocalMap:
         cnt = np.zeros((nx, ny), np.int32)
         sz = np.zeros((nx, ny))
         sz2 = np.zeros((nx, ny))
+        si = np.zeros((nx, ny))
         newest = 0
         for tx in range(ix0 // TILE, (ix0 + nx - 1) // TILE + 1):
             for ty in range(iy0 // TILE, (iy0 + ny - 1) // TILE + 1):
@@ -114,8 +123,10 @@ class LocalMap:
                 cnt[dst] = t.count[src]
                 sz[dst] = t.sum_z[src]
                 sz2[dst] = t.sum_z2[src]
+                si[dst] = t.sum_i[src]
                 newest = max(newest, t.newest_ns)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = sz / cnt
             var = np.maximum(sz2 / cnt - mean * mean, 0.0)
-        return Window(cnt, mean, np.sqrt(var), ix0 * self.cell, iy0 * self.cell, self.cell, newest)
+            inten = si / cnt
+        return Window(cnt, mean, np.sqrt(var), inten, ix0 * self.cell, iy0 * self.cell, self.cell, newest)

@@ -52,7 +52,7 @@ class PipelineConfig:
         return cls(
             cell_m=f.cell_m,
             map_length_m=f.map_length_m,
-            detect=DetectConfig(min_depth_m=f.min_depth_m),
+            detect=DetectConfig(min_depth_m=f.min_depth_m, max_brightness=f.metal_brightness or None),
             final_x_m=f.final_x_m,
             provisional_x_m=f.provisional_x_m,
             stride_m=f.stride_m,
@@ -196,7 +196,10 @@ class FusionPipeline:
         z = p[:, 2] - g.height(p[:, 0], p[:, 1])
         road = np.abs(z) <= self.cfg.max_residual_m
         ox, oy = compose(sw.pose_ref, p[road, 0], p[road, 1])
-        self.counters.points_mapped += self.map.add(ox, oy, z[road], msg.stamp_ns)
+        inten = msg.intensity.to_numpy()
+        kept_i = inten[sw.keep] if sw.keep is not None and inten.shape == (xyz.shape[0],) else None
+        self.counters.points_mapped += self.map.add(ox, oy, z[road], msg.stamp_ns,
+                                                    kept_i[road] if kept_i is not None else None)  # fmt: skip
         self.map.evict(sw.pose_ref[0], sw.pose_ref[1])
         self.last_sweep_stamp_ns = msg.stamp_ns
         self.last_pose = sw.pose_ref
