@@ -40,9 +40,8 @@ class MonoService:
         cfg = proc.cfg
         bus = proc.require_bus()
         cam = cfg.mono.camera
-        self.frames = bus.subscribe(
-            keys.camera_frame(proc.vehicle, cam), CameraFrame, latest=True, depth=cfg.mono.max_gap_frames + 2
-        )  # the newest few: earlier frames too
+        self.frames = bus.subscribe(keys.camera_frame(proc.vehicle, cam), CameraFrame, latest=True,
+                                    depth=cfg.mono.max_gap_frames + 2)  # the newest few: earlier frames too
         self.boxes = bus.subscribe(keys.detector_boxes(proc.vehicle, cam), DetectionBoxes, depth=64)
         self.speeds = [bus.subscribe(keys.vehicle_speed(proc.vehicle, n), VehicleSpeed, depth=256) for n in cfg.can]
         self.pub = bus.publisher(keys.observation(proc.vehicle, "mono"), Observation, latest=False)
@@ -94,16 +93,8 @@ class MonoService:
         except DepthError as exc:
             self.proc.health.error("depth", f"frame seq {frame.seq}: {exc}")
             return
-        log.debug(
-            "frame seq=%d stamp=%d rois=%d (%s) measured=%d published=%d %.0f ms",
-            frame.seq,
-            frame.stamp_ns,
-            res.rois,
-            res.roi_source,
-            res.measured,
-            len(res.published),
-            res.ms,
-        )
+        log.debug("frame seq=%d stamp=%d rois=%d (%s) measured=%d published=%d %.0f ms", frame.seq,
+                  frame.stamp_ns, res.rois, res.roi_source, res.measured, len(res.published), res.ms)
         for e in res.errors:
             self.proc.health.error("roi", e)
         self.ms.append(res.ms)

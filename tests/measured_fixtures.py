@@ -41,17 +41,10 @@ def truth_and_found(scale: float) -> tuple[dict[str, Any], list[dict[str, Any]]]
     found = []
     for p, e in ((pots[1], 30.0), (pots[2], 50.0)):
         lat, lon = anchor.to_latlon(e + 0.1 * scale, 0.0)
-        found.append(
-            {
-                "lat": float(lat),
-                "lon": float(lon),
-                "depth_max_m": p["depth_max_m"] * (1 + 0.1 * scale),
-                "area_m2": p["area_m2"] * (1 - 0.05 * scale),
-                "volume_m3": p["volume_m3"] * (1 + 0.2 * scale),
-                "severity_fhwa": p["severity_fhwa"],
-                "outline": _ellipse(anchor, e + 0.1 * scale, 0.0, p["diameter_m"] / 2, p["diameter_m"] / 2),
-            }
-        )
+        found.append({"lat": float(lat), "lon": float(lon), "depth_max_m": p["depth_max_m"] * (1 + 0.1 * scale),
+                      "area_m2": p["area_m2"] * (1 - 0.05 * scale), "volume_m3": p["volume_m3"] * (1 + 0.2 * scale),
+                      "severity_fhwa": p["severity_fhwa"],
+                      "outline": _ellipse(anchor, e + 0.1 * scale, 0.0, p["diameter_m"] / 2, p["diameter_m"] / 2)})
     lat, lon = anchor.to_latlon(80.0, 0.0)
     found.append({"lat": float(lat), "lon": float(lon), "depth_max_m": 0.03, "area_m2": 0.1, "volume_m3": 0.001,
                   "severity_fhwa": "moderate"})  # fmt: skip

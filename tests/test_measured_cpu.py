@@ -26,10 +26,8 @@ def test_parse_stat_with_a_command_name_holding_spaces_and_parentheses() -> None
 
 def test_process_labels_are_the_system_names() -> None:
     py = sys.executable
-    assert (
-        process_label([py, "-m", "edge", "driver", "velodyne", "--name", "roof", "--config", "x"])
-        == "driver-velodyne-roof"
-    )
+    assert process_label([py, "-m", "edge", "driver", "velodyne", "--name", "roof", "--config", "x"]) == \
+        "driver-velodyne-roof"
     assert process_label([py, "-m", "edge", "service", "fusion", "--config", "x"]) == "service-fusion"
     assert process_label([py, "-m", "edge", "sim", "play", "DIR"]) == "sim-play"
     assert process_label(["/usr/bin/pothole", "bench"]) == "pothole-bench"

@@ -72,9 +72,8 @@ def test_without_matplotlib_eval_still_works_and_plots_fail_first(tmp_path: Path
     (tmp_path / "truth.json").write_text(json.dumps(tr))
     (tmp_path / "found.json").write_text(json.dumps(found))
     argv = ["eval", "--truth", str(tmp_path / "truth.json"), "--found", str(tmp_path / "found.json"), "--json"]
-    no_mpl = (
-        "import sys; sys.modules['matplotlib'] = None; from edge.cli.main import main; sys.exit(main(sys.argv[1:]))"
-    )
+    no_mpl = ("import sys; sys.modules['matplotlib'] = None; from edge.cli.main import main; "
+              "sys.exit(main(sys.argv[1:]))")
     out = subprocess.run([sys.executable, "-c", no_mpl, *argv], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["matched"] == 2

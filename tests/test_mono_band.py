@@ -81,7 +81,7 @@ def test_paint_mask_marks_a_stripe_not_the_asphalt() -> None:
     cv2.line(img, (700, 600), (660, 330), 230, 8)  # a lane line
     m = band.paint_mask(img)
     x0, y0 = band.band[0], band.band[1]
-    on_line = m[int((450 - y0) * 0.5), int((680 - x0) * 0.5) - 2 : int((680 - x0) * 0.5) + 3]
+    on_line = m[int((450 - y0) * 0.5), int((680 - x0) * 0.5) - 2: int((680 - x0) * 0.5) + 3]
     assert on_line.any()
     # away from the line (more than 24 px): the texture is not paint
     rows, cols = np.mgrid[0 : m.shape[0], 0 : m.shape[1]]

@@ -179,21 +179,9 @@ def test_sim_play_emits_udp_nmea_and_slcan(tmp_path: Path) -> None:
 
 
 CONTRACT_KEYS = {
-    "recall",
-    "precision",
-    "recall_ci",
-    "precision_ci",
-    "depth_err_mm_mean",
-    "depth_err_pct_mean",
-    "area_err_pct_mean",
-    "volume_err_pct_mean",
-    "severity_fhwa_agreement",
-    "position_err_m_mean",
-    "duplicates",
-    "matched",
-    "truth",
-    "found",
-    "false_positives",
+    "recall", "precision", "recall_ci", "precision_ci", "depth_err_mm_mean", "depth_err_pct_mean",
+    "area_err_pct_mean", "volume_err_pct_mean", "severity_fhwa_agreement", "position_err_m_mean", "duplicates",
+    "matched", "truth", "found", "false_positives",
 }
 
 

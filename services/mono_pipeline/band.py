@@ -179,7 +179,7 @@ class BandSearch:
             x, y, ww, hh, area = (int(a) for a in st[i])
             if area < 4:
                 continue
-            pts = np.column_stack(np.nonzero(labels[y : y + hh, x : x + ww] == i)).astype(np.float32)
+            pts = np.column_stack(np.nonzero(labels[y:y + hh, x:x + ww] == i)).astype(np.float32)
             (_, _), (e1, e2), _ = cv2.minAreaRect(pts)
             long_m, short_m = max(e1, e2) * s.cell_m + s.cell_m, min(e1, e2) * s.cell_m + s.cell_m
             if short_m < s.min_size_m:

@@ -70,7 +70,7 @@ def remove_ring_affine(flow: np.ndarray, inner: Box) -> np.ndarray:
     cols = np.arange(w, dtype=np.float32)[None, :]
     for c in range(2):
         coef, _ = robust_plane(jj, ii, flow[ii, jj, c], k_mad=3.0)
-        out[:, :, c] -= np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows
+        out[:, :, c] -= (np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows)
     return out
 
 

@@ -110,11 +110,8 @@ class TrackSet:
         out: list[tuple[Track, Status]] = []
         keep: list[Track] = []
         for t in self.tracks:
-            gone = (
-                t.position_m[0] < self.final_x_m
-                or t.missed > self.max_missed
-                or (not self.confirmed(t) and t.missed >= TENTATIVE_MISSED)
-            )  # a spike is forgotten soon
+            gone = t.position_m[0] < self.final_x_m or t.missed > self.max_missed or (
+                not self.confirmed(t) and t.missed >= TENTATIVE_MISSED)  # a spike is forgotten soon
             if gone:
                 if self.confirmed(t):
                     out.append((t, "final"))
