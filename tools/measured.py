@@ -176,6 +176,25 @@ def _mean_abs(rows: list[dict[str, Any]], key: str) -> float | None:
     return sum(v) / len(v) if v else None
 
 
+def placed_table(ev: dict[str, Any]) -> list[str]:
+    """Each pipeline's own final observations placed by the drive's true pose (no GNSS error, no tracker) beside
+    the same pipeline's records as placed by GNSS: the difference is the placement's share."""
+    placed = ev.get("placed_by_truth") or {}
+    if not placed:
+        return []
+    header = ["pipeline", "placed by", "recall (95 % CI)", "precision (95 % CI)", "false positives",
+              "position error", "shape IoU"]  # fmt: skip
+    rows: list[list[str]] = []
+    for p, fig in _ordered(placed):
+        for by, f in (("the true pose", fig), ("GNSS, through the tracker", _fig(ev, p))):
+            rows.append([
+                pipeline_name(ev, p), by, _frac_ci(f.get("recall"), f.get("recall_ci")),
+                _frac_ci(f.get("precision"), f.get("precision_ci")), str(f.get("false_positives", "–")),
+                _num(f.get("position_err_m_mean"), "{:.2f}", " m"), _num(f.get("shape_iou_mean")),
+            ])  # fmt: skip
+    return _table(header, rows)
+
+
 def goal_rows(ev: dict[str, Any]) -> dict[str, dict[str, list[dict[str, Any]]]]:
     """Per pipeline, the per-pothole rows of the goal class (>= 0.3 m across, >= 25 mm deep): all, dry, water."""
     out: dict[str, dict[str, list[dict[str, Any]]]] = {}
@@ -340,6 +359,10 @@ def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty
     if plots_dir:
         ecmd += f" --plots {plots_dir}"
     cores = (_bench(bench, "system.cpu_drive") or {}).get("figures", {}).get("cores")
+    placed = placed_table(ev)
+    placed_lines = ["The same drives' observations of each pipeline placed by the simulator's true vehicle pose "
+                    "instead of GNSS (`placed_by_truth`: the pipeline's process as it ran in the whole system, "
+                    "without the placement error and the tracker):", "", *placed, ""] if placed else []  # fmt: skip
     lines = [
         HEADING,
         "",
@@ -366,6 +389,7 @@ def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty
         "",
         *goal_table(ev),
         "",
+        *placed_lines,
         "By size class (small < 0.3 m <= medium < 0.75 m <= large, mean plan diameter):",
         "",
         *size_table(ev),

@@ -23,8 +23,9 @@ import numpy as np
 
 from edge.config import load_config
 from tools.measured import git_commit
-from tools.sim import matcher, truth
+from tools.sim import bus_record, matcher, truth
 from tools.sim.drive_cache import cache_root, rendered_drive
+from tools.sim.placed import TruePose, placed_by_truth
 from tools.sim.scenario import random_scenario
 from tools.sim.system_run import module_exists, run_system
 from tools.sim.truth import SIZE_CLASSES
@@ -176,6 +177,7 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
     ran: dict[str, bool] = dict.fromkeys(pipelines, False)
     drives: list[dict[str, Any]] = []
     by_speed: dict[str, dict[str, list[matcher.MatchResult]]] = {}
+    placed: dict[str, list[matcher.MatchResult]] = {}  # each pipeline's own finals placed by the true pose
     rows: list[dict[str, Any]] = []
     for speed in speeds:
         for i in range(args.drives):
@@ -198,6 +200,13 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
                 by_speed.setdefault(f"{speed:g}", {}).setdefault(p, []).append(res)
                 rows += pothole_rows(tr, found, res, pipeline=p, speed_mph=speed, seed=seed, drive=drive.name)
                 entry[f"{p}_found"] = len(found)
+            if isinstance(run.info.get("wall_start_s"), int | float) and (run.folder / "bus.rec").exists():
+                recorded = list(bus_record.load(run.folder / "bus.rec"))
+                pose = TruePose(sc)
+                for p in pipelines:
+                    if p != "both" and run.found.get(p) is not None:
+                        items = placed_by_truth(sc, recorded, p, float(run.info["wall_start_s"]), pose)
+                        placed.setdefault(p, []).append(matcher.match(tr, items))
             drives.append(entry)
             log.info("drive %s at %g mph: render %.1f s (cached %s), play %.1f s", drive.name, speed, render_s,
                      cached, run.info.get("play_s", 0.0))  # fmt: skip
@@ -213,6 +222,7 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
         "speeds_mph": speeds,
         "drives_per_speed": args.drives,
         "rendered": list(sensors),
+        "placed_by_truth": {p: matcher.summarise(r) for p, r in placed.items()},
         "detector": bool(cfg.detector.enabled),  # fusion with detector boxes, mono on them (else motion-depth ROIs)
         "pipelines": figures,
         "by_speed": speed_figures,

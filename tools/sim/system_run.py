@@ -163,7 +163,9 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
             info["play_rc"] = play.returncode
             info["play_s"] = round(time.monotonic() - t0, 2)
             try:
-                info["sent"] = json.loads(play.stdout.decode().strip().splitlines()[-1])["sent"]
+                played = json.loads(play.stdout.decode().strip().splitlines()[-1])
+                info["sent"] = played["sent"]
+                info["wall_start_s"] = played.get("wall_start_s")  # drive time 0 on the rebased device clocks
             except (IndexError, json.JSONDecodeError, KeyError):
                 info["sent"] = None
             time.sleep(SETTLE_S)  # the last sweeps and frames through the services
