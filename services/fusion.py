@@ -29,9 +29,8 @@ SCAN_WAIT_S = 0.05
 MOUNT_CHECK_SWEEPS = 30
 STATUS_PERIOD_S = 1.0
 SCAN_DEPTH = 40  # scans buffered while the service runs behind (4 s at 10 Hz); beyond, the oldest are dropped
-STOP_DRAIN_S = min(
-    1.0, 0.7 * STOP_GRACE_S
-)  # at stop, buffered scans are still processed this long (within the runtime's stop grace)
+# at stop, buffered scans are still processed this long (within the runtime's stop grace)
+STOP_DRAIN_S = min(1.0, 0.7 * STOP_GRACE_S)
 
 
 def mount_mismatch(fits: list[GroundFit], tol_m: float, tol_deg: float) -> str:
@@ -120,11 +119,10 @@ def _worker(proc: Process, cfg: Config) -> None:
                     scan_sub.dropped)  # fmt: skip
     drained = _drain_backlog(proc, pipe, scan_sub, pub)
     c = pipe.counters
-    if drained:
-        log.info("fusion stopping: %d buffered scans processed", drained)
-    log.info("fusion stopping: sweeps=%d scans_dropped=%d lag_max=%.2fs provisional=%d final=%d no_odometry=%d "
-             "bad_scan=%d ground_failed=%d", c.sweeps, scan_sub.dropped, lag_max_s, c.provisional, c.final,
-             c.no_odometry, c.bad_scan, c.ground_failed)  # fmt: skip
+    log.info("fusion stopping: sweeps=%d (%d of them buffered, processed at stop) scans_dropped=%d lag_max=%.2fs "
+             "provisional=%d final=%d no_odometry=%d bad_scan=%d ground_failed=%d", c.sweeps, drained,
+             scan_sub.dropped, lag_max_s, c.provisional, c.final, c.no_odometry, c.bad_scan,
+             c.ground_failed)  # fmt: skip
 
 
 def _drain_backlog(proc: Process, pipe: FusionPipeline, scan_sub: Subscription[LidarScan],

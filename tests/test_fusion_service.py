@@ -3,6 +3,7 @@ drivers with the real fusion service running, and collect its Observations over 
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -60,3 +61,10 @@ def test_sim_drive_through_drivers_and_fusion_service(tmp_path: Path) -> None:
         assert o.severity_fhwa in ("low", "moderate", "high")
     assert any(o.status == "provisional" for o in obs)  # warned before the final measurement
     assert health and "sweeps=" in health[-1].status
+    # every scan the driver published was processed, the last ones at stop if the service ran behind
+    published = re.search(r"stopped data=\d+ .* scans=(\d+)", procs[0].log())
+    counted = re.search(r"fusion stopping: sweeps=(\d+) .*scans_dropped=(\d+) .*no_odometry=(\d+) bad_scan=(\d+)",
+                        log)  # fmt: skip
+    assert published and counted, (procs[0].log()[-500:], log[-1000:])
+    sweeps, dropped, no_odo, bad = (int(g) for g in counted.groups())
+    assert dropped == 0 and sweeps + no_odo + bad == int(published.group(1)), (published.group(0), counted.group(0))

@@ -3,6 +3,7 @@ matcher and evaluate code in measured_fixtures.py), through its command line in 
 
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
@@ -141,3 +142,16 @@ def test_goal_class_table_scores_the_brief_goals_and_splits_water() -> None:
     assert "| fusion (LiDAR): water-filled | 2 | 1.000 (0.34-1.00) | 26.0 mm / 32.5 % | 0.0 % |" in table
     ev["detector"] = True
     assert "fusion (LiDAR + detector boxes): goal class" in "\n".join(measured.goal_table(ev))
+
+
+def test_placed_by_truth_sits_beside_the_gnss_placed_records() -> None:
+    ev = eval_result()
+    assert measured.placed_table(ev) == []  # an eval without it: no table, no heading
+    placed = copy.deepcopy(ev["pipelines"]["fusion"])
+    placed["recall"], placed["recall_ci"], placed["false_positives"] = 1.0, [0.5, 1.0], 0
+    ev["placed_by_truth"] = {"fusion": placed}
+    rows = measured.placed_table(ev)
+    assert rows[2].startswith("| fusion (LiDAR) | the true pose | 1.000 (0.50-1.00) |")
+    gnss = ev["pipelines"]["fusion"]["recall"]
+    assert rows[3].startswith(f"| fusion (LiDAR) | GNSS, through the tracker | {gnss:.3f}")
+    assert "placed_by_truth" in measured.section(ev, bench_result(), "abc1234", False, None, [])
