@@ -3,10 +3,10 @@
 Cells of ``cell_m`` (5 cm) are grouped in square tiles of ``TILE`` x ``TILE`` cells held in a dict by tile index,
 so the map follows the vehicle anywhere in the plane (curves, turns) and costs memory only where it has seen
 road. Each cell holds (count, sum z, sum z^2, sum intensity); a sweep is added with one ``np.bincount`` per sum
-over the sweep's bounding box of cells, then the box is added into the tiles it covers. Tiles farther than the map length
-from the vehicle are dropped. ``window`` gives a dense block of cells for the detector: count (the observed
-mask is count > 0), mean height, its standard deviation and the mean return intensity (what the surface is
-made of: metal grates and covers return brighter than asphalt).
+over the sweep's bounding box of cells, then the box is added into the tiles it covers. Tiles farther than the
+map length from the vehicle are dropped. ``window`` gives a dense block of cells for the detector: count (the
+observed mask is count > 0), mean height, its standard deviation and the mean return intensity (what the
+surface is made of: metal grates and covers return brighter than asphalt).
 """
 
 from __future__ import annotations
