@@ -32,6 +32,10 @@ def test_one_drive_eval_with_rows_sizes_and_plots(tmp_path: Path) -> None:
     assert set(res) >= CONTRACT | {"by_speed", "by_size", "potholes", "commit"}
     fig = res["pipelines"]["fusion"]
     assert fig is not None and fig["truth"] == 2
+    # the same run's fusion finals placed by the true pose: on the potholes, without the GNSS bias
+    placed = res["placed_by_truth"]["fusion"]
+    assert placed["truth"] == 2 and placed["matched"] >= 1 and placed["position_err_m_mean"] < 0.3, placed
+    assert res["detector"] is False
     rows = res["potholes"]
     assert len(rows) == 2 and {r["pipeline"] for r in rows} == {"fusion"} and {r["speed_mph"] for r in rows} == {30}
     assert sum(r["matched"] for r in rows) == fig["matched"]

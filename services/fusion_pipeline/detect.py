@@ -102,8 +102,9 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     rej: list[Detection] = []
     m_rows, n_cols = obs.shape
     kernel = np.ones((3, 3), np.uint8)
-    low = lower_road(win, [p.mask for p in res.potholes], bg, cfg) if res.potholes else None
-    road_i = road_intensity(win, [p.mask for p in res.potholes]) if res.potholes else None
+    holes = regions_dilated(win.count.shape, [p.mask for p in res.potholes]) if res.potholes else None
+    low = lower_road(win, holes, bg, cfg) if holes is not None else None
+    road_i = road_intensity(win, holes) if holes is not None else None
     for p in res.potholes:
         region = p.mask  # as grown (the coverage, the fill and the window-edge test are judged on it)
         fill = p.area_m2 / max(p.length_m * p.width_m, 1e-9)
@@ -168,13 +169,17 @@ def floor_measured(p: PotholeMeasurement, depth: np.ndarray, obs: np.ndarray, co
                    severity_astm=astm_severity(max(dmax, 0.0), 0.5 * (p.length_m + p.width_m)))  # fmt: skip
 
 
-def road_intensity(win: Window, masks: list[np.ndarray]) -> float | None:
-    """Median return intensity of the window's observed road (the candidate regions, dilated, left out); None
-    when the sweeps carried no intensity."""
-    holes = np.zeros(win.count.shape, bool)
+def regions_dilated(shape: tuple[int, ...], masks: list[np.ndarray]) -> np.ndarray:
+    """The candidate regions and two cells around them: what the road's own statistics leave out."""
+    holes = np.zeros(shape, bool)
     for m in masks:
         holes |= m
-    holes = cv2.dilate(holes.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    return cv2.dilate(holes.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+
+
+def road_intensity(win: Window, holes: np.ndarray) -> float | None:
+    """Median return intensity of the window's observed road (``holes``, the dilated regions, left out); None
+    when the sweeps carried no intensity."""
     v = win.intensity[win.observed & ~holes]
     v = v[np.isfinite(v)]
     if v.size < 20:
@@ -193,13 +198,10 @@ def brightness(win: Window, cells: np.ndarray, road_i: float) -> float:
 LOW_ROAD = BackgroundConfig(box_m=2.6, passes=4, below_m=0.05, above_m=0.004)
 
 
-def lower_road(win: Window, masks: list[np.ndarray], bg: np.ndarray, cfg: DetectConfig) -> np.ndarray:
-    """The road's lower envelope under every cell: the sliding plane fits with the candidate regions left out
-    and an inlier band that drops what stands above the fit (a hump, a kerb) rather than what lies below."""
-    holes = np.zeros(win.mean.shape, bool)
-    for m in masks:
-        holes |= m
-    holes = cv2.dilate(holes.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+def lower_road(win: Window, holes: np.ndarray, bg: np.ndarray, cfg: DetectConfig) -> np.ndarray:
+    """The road's lower envelope under every cell: the sliding plane fits with ``holes`` (the candidate regions,
+    dilated) left out and an inlier band that drops what stands above the fit (a hump, a kerb) rather than what
+    lies below."""
     with np.errstate(invalid="ignore"):
         start = ~holes & (win.mean - bg <= LOW_ROAD.above_m)  # start from what lies under the road fit
     low, _ = road_surface(win.mean, np.where(holes, 0, win.count), win.step,

@@ -23,7 +23,7 @@ import numpy as np
 
 from edge.config import load_config
 from tools.measured import git_commit
-from tools.sim import bus_record, matcher, truth
+from tools.sim import matcher, truth
 from tools.sim.drive_cache import cache_root, rendered_drive
 from tools.sim.placed import TruePose, placed_by_truth
 from tools.sim.scenario import random_scenario
@@ -200,12 +200,11 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
                 by_speed.setdefault(f"{speed:g}", {}).setdefault(p, []).append(res)
                 rows += pothole_rows(tr, found, res, pipeline=p, speed_mph=speed, seed=seed, drive=drive.name)
                 entry[f"{p}_found"] = len(found)
-            if isinstance(run.info.get("wall_start_s"), int | float) and (run.folder / "bus.rec").exists():
-                recorded = list(bus_record.load(run.folder / "bus.rec"))
+            if isinstance(run.info.get("wall_start_s"), int | float):
                 pose = TruePose(sc)
                 for p in pipelines:
                     if p != "both" and run.found.get(p) is not None:
-                        items = placed_by_truth(sc, recorded, p, float(run.info["wall_start_s"]), pose)
+                        items = placed_by_truth(sc, run.messages, p, float(run.info["wall_start_s"]), pose)
                         placed.setdefault(p, []).append(matcher.match(tr, items))
             drives.append(entry)
             log.info("drive %s at %g mph: render %.1f s (cached %s), play %.1f s", drive.name, speed, render_s,

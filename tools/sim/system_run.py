@@ -28,6 +28,7 @@ import tomli_w
 from edge import keys
 from edge.bus import Bus
 from edge.config import Config, load_config, shipped_config_path
+from edge.messages import Message
 from edge.priority import apply_nice
 from tools.sim import bus_record
 from tools.sim.found import found_from_queue, track_offline
@@ -91,6 +92,7 @@ class RunResult:
     queue: Path
     found: dict[str, list[dict[str, Any]] | None]
     info: dict[str, Any] = field(default_factory=dict)
+    messages: list[Message] = field(default_factory=list)  # what bus.rec holds: the tracker's inputs in order
 
 
 def _processes(cfg: Config) -> list[tuple[str, list[str]]]:
@@ -194,4 +196,4 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
     for name, items in found.items():
         if items is not None:
             (folder / f"found-{name}.json").write_text(json.dumps(items, indent=1))
-    return RunResult(folder, queue, found, info)
+    return RunResult(folder, queue, found, info, messages)
