@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from tools.sim import matcher
-from tools.sim.evaluate import pothole_rows, size_table
+from tools.sim.evaluate import goal_class_table, pothole_rows, size_table
 from tools.sim.geo import Anchor
 from tools.sim.truth import size_class
 
@@ -74,6 +74,7 @@ def eval_result(speeds: tuple[float, ...] = (30.0, 50.0), mono_ran: bool = False
         "pipelines": {p: matcher.summarise(results[p]) if ran[p] else None for p in pipelines},
         "by_speed": by_speed,
         "by_size": {p: size_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},
+        "by_goal_class": {p: goal_class_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},
         "potholes": rows,
         "commit": None,
         "drives": [{"speed_mph": s, "seed": k} for k, s in enumerate(speeds)],

@@ -20,6 +20,7 @@ from services.fusion_pipeline.pipeline import FusionPipeline
 from tools.eval_fusion import drop_scan_packets
 from tools.fusion_sim import SimDrive, SimStep
 from tools.sim import matcher, truth
+from tools.sim.placed import placed_by_truth
 from tools.sim.scenario import random_scenario
 
 
@@ -54,24 +55,7 @@ def _run(
 
 def _finals(d: SimDrive, observations: list[Observation]) -> list[dict[str, Any]]:
     """The final observations placed in the world with the drive's true trajectory (matcher's found items)."""
-    out = []
-    for o in observations:
-        if o.status != "final":
-            continue
-        t = (o.stamp_ns - d.start_ns) / 1e9
-        e, n = d.world_of_vehicle(t, o.position_m[0], o.position_m[1])
-        lat, lon = d.anchor.to_latlon(e, n)
-        out.append(
-            {
-                "lat": float(lat),
-                "lon": float(lon),
-                "depth_max_m": o.depth_max_m,
-                "area_m2": o.area_m2,
-                "volume_m3": o.volume_m3,
-                "severity_fhwa": o.severity_fhwa,
-            }
-        )
-    return out
+    return placed_by_truth(d.scenario, observations, "fusion", d.start_ns / 1e9, d.pose)
 
 
 def _recall(d: SimDrive, found: list[dict[str, Any]]) -> tuple[int, int, int]:

@@ -36,6 +36,8 @@ def test_one_drive_eval_with_rows_sizes_and_plots(tmp_path: Path) -> None:
     placed = res["placed_by_truth"]["fusion"]
     assert placed["truth"] == 2 and placed["matched"] >= 1 and placed["position_err_m_mean"] < 0.3, placed
     assert res["detector"] is False
+    goal = [r for r in res["potholes"] if r["diameter_m"] >= 0.3 and r["depth_true_m"] >= 0.025]
+    assert res["by_goal_class"]["fusion"]["goal class"]["truth"] == len(goal)
     rows = res["potholes"]
     assert len(rows) == 2 and {r["pipeline"] for r in rows} == {"fusion"} and {r["speed_mph"] for r in rows} == {30}
     assert sum(r["matched"] for r in rows) == fig["matched"]

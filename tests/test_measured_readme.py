@@ -12,6 +12,7 @@ from pathlib import Path
 from measured_fixtures import bench_result, eval_result
 
 from tools import measured
+from tools.sim.evaluate import goal_class_table
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -136,6 +137,7 @@ def test_goal_class_table_scores_the_brief_goals_and_splits_water() -> None:
     for r, (mm, pct, water) in zip(goal, ((3.0, 30.0, False), (12.0, 9.0, False), (12.0, 15.0, True),
                                           (-40.0, -50.0, True)), strict=True):  # fmt: skip
         r["depth_err_mm"], r["depth_err_pct"], r["water_filled"] = mm, pct, water
+    ev["by_goal_class"] = {"fusion": goal_class_table(rows)}
     table = "\n".join(measured.goal_table(ev))
     assert "| fusion (LiDAR): goal class | 4 | 1.000 (0.51-1.00) | 16.8 mm / 26.0 % | 50.0 % |" in table
     assert "| fusion (LiDAR): dry | 2 | 1.000 (0.34-1.00) | 7.5 mm / 19.5 % | 100.0 % |" in table

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import math
-
+import msgspec
 import numpy as np
 from tracker_sim import observation
 
@@ -16,30 +15,22 @@ from tools.sim.surface import Surface
 WALL_S = 1_765_000_000.0  # drive time 0 on the rebased device clocks
 
 
-def _seen_from(tp: TruePose, t_s: float, lat: float, lon: float) -> tuple[float, float]:
-    """The vehicle-frame (x forward, y left) position of a world point at drive time t_s, by the true pose."""
-    p = tp.traj.pose(t_s)
-    e, n = tp.anchor.to_enu(lat, lon)
-    dx, dy = float(e) - float(p.x[0]), float(n) - float(p.y[0])
-    c, s = math.cos(float(p.yaw[0])), math.sin(float(p.yaw[0]))
-    return c * dx + s * dy, -s * dx + c * dy
-
-
 def _at(o: Observation, x: float, y: float, stamp_s: float) -> Observation:
     ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     outline = np.stack([x + 0.2 * np.cos(ang), y + 0.2 * np.sin(ang)], axis=1).astype(np.float32)
-    return Observation(**{**{f: getattr(o, f) for f in o.__struct_fields__}, "position_m": (x, y, 0.0),
-                          "outline_m": Array.from_numpy(outline), "stamp_ns": round(stamp_s * 1e9)})  # fmt: skip
+    return msgspec.structs.replace(o, position_m=(x, y, 0.0), outline_m=Array.from_numpy(outline),
+                                   stamp_ns=round(stamp_s * 1e9))  # fmt: skip
 
 
 def test_finals_are_placed_by_the_true_pose_at_their_stamp() -> None:
     sc = random_scenario(3, 7, 30.0, length_m=60.0)
     tr = truth.build(Surface(sc))
-    tp = TruePose(sc)
+    tp = TruePose.of(sc)
     msgs: list[Observation] = []
     for k, p in enumerate(tr["potholes"]):
         t = 0.5 + 0.7 * k  # seen from wherever the vehicle was then (tens of metres away, at an angle)
-        x, y = _seen_from(tp, t, p["lat"], p["lon"])
+        e, n = tp.anchor.to_enu(p["lat"], p["lon"])
+        x, y = tp.vehicle(t, float(e), float(n))
         base = observation(0, 0.0, (0.0, 0.0), track_id=k + 1, status="final")
         msgs.append(_at(base, x + 0.6, y, WALL_S + t))  # a first final, 0.6 m off ...
         msgs.append(_at(base, x, y, WALL_S + t))  # ... updated: the last final counts

@@ -25,10 +25,11 @@ from typing import Any
 import numpy as np
 
 from edge.config import load_config
-from edge.messages import GnssFix, LidarScan, VehicleSpeed
+from edge.messages import GnssFix, LidarScan, Observation, VehicleSpeed
 from services.fusion_pipeline.pipeline import FusionPipeline
 from tools.fusion_sim import SimDrive, SimStep
 from tools.sim import matcher, truth
+from tools.sim.placed import placed_by_truth
 from tools.sim.scenario import random_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +75,7 @@ def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, co
     drive = SimDrive(sc, cfg)
     pipe = FusionPipeline.from_config(cfg)
     rng = np.random.default_rng([seed, 77])
-    found: list[dict[str, Any]] = []
+    finals: list[Observation] = []
     provisional = 0
     times: list[float] = []
     t0 = time.perf_counter()
@@ -92,24 +93,10 @@ def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, co
         ts = time.perf_counter()
         obs = pipe.on_scan(scan)
         times.append(time.perf_counter() - ts)
-        for o in obs:
-            if o.status != "final":
-                provisional += 1
-                continue
-            t_drive = (o.stamp_ns - drive.start_ns) / 1e9
-            e, n = drive.world_of_vehicle(t_drive, o.position_m[0], o.position_m[1])
-            lat, lon = drive.anchor.to_latlon(e, n)
-            ol = o.outline_m.to_numpy()
-            outline = []
-            for x, y in ol:
-                oe, on = drive.world_of_vehicle(t_drive, float(x), float(y))
-                la, lo = drive.anchor.to_latlon(oe, on)
-                outline.append([float(la), float(lo)])
-            found.append({"id": f"f{o.track_id}", "lat": float(lat), "lon": float(lon), "depth_max_m": o.depth_max_m,
-                          "area_m2": o.area_m2, "volume_m3": o.volume_m3, "severity_fhwa": o.severity_fhwa,
-                          "confidence": o.confidence, "coverage": o.coverage,
-                          **({"outline": outline} if len(outline) >= 3 else {})})  # fmt: skip
+        provisional += sum(1 for o in obs if o.status != "final")
+        finals += [o for o in obs if o.status == "final"]
     wall = time.perf_counter() - t0
+    found = placed_by_truth(sc, finals, "fusion", drive.start_ns / 1e9, drive.pose)
     tr = truth.build(drive.surface)
     return {"seed": seed, "speed_mph": speed, "truth": tr, "found": found, "provisional": provisional,
             "sweep_s": times, "wall_s": wall, "counters": pipe.counters.__dict__}  # fmt: skip
@@ -133,14 +120,9 @@ def drop_scan_packets(scan: Any, fraction: float, rng: np.random.Generator) -> A
         return_type=Array.from_numpy(scan.return_type.to_numpy()[keep]), gaps=int(lost.sum()))  # fmt: skip
 
 
-GOAL_DIAMETER_M = 0.30
-GOAL_DEPTH_M = 0.025
-
-
 def goal_subset(tr: dict[str, Any]) -> dict[str, Any]:
     sub = dict(tr)
-    sub["potholes"] = [p for p in tr["potholes"] if p["diameter_m"] >= GOAL_DIAMETER_M and
-                       p["depth_max_m"] >= GOAL_DEPTH_M]  # fmt: skip
+    sub["potholes"] = [p for p in tr["potholes"] if truth.in_goal_class(p["diameter_m"], p["depth_max_m"])]
     return sub
 
 

@@ -22,6 +22,7 @@ from edge.messages import Array, GnssFix, LidarScan, VehicleSpeed
 from tools.sim import gnss
 from tools.sim.geo import Anchor
 from tools.sim.lidar import ROTATION_HZ, LidarSim
+from tools.sim.placed import TruePose
 from tools.sim.scenario import Scenario
 from tools.sim.surface import Surface
 from tools.sim.vehicle import Trajectory
@@ -49,6 +50,7 @@ class SimDrive:
         self.surface = Surface(sc)
         self.traj = Trajectory(self.surface, sc.vehicle, sc.seed)
         self.anchor = Anchor(sc.origin_lat_deg, sc.origin_lon_deg)
+        self.pose = TruePose(self.traj, self.anchor)
         name = lidar_name or next(iter(cfg.lidar))
         self.lidar_cfg: LidarConfig = cfg.lidar[name]
         self.sim = LidarSim(self.surface, self.traj, self.lidar_cfg, sc.seed, noise=noise)
@@ -64,9 +66,8 @@ class SimDrive:
 
     def world_of_vehicle(self, t_s: float, x: float, y: float) -> tuple[float, float]:
         """True ENU (east, north) of a vehicle-frame point at drive time t_s."""
-        p = self.traj.pose(t_s)
-        c, s = math.cos(float(p.yaw[0])), math.sin(float(p.yaw[0]))
-        return float(p.x[0]) + c * x - s * y, float(p.y[0]) + s * x + c * y
+        e, n = self.pose.world(t_s, np.array([[x, y]]))[0]
+        return float(e), float(n)
 
     def _speeds(self, t0: float, t1: float, seq0: int) -> list[VehicleSpeed]:
         ts = np.arange(math.ceil(t0 * SPEED_HZ), math.ceil(t1 * SPEED_HZ)) / SPEED_HZ

@@ -145,7 +145,4 @@ def pothole_outline(surface: Surface, p: Pothole, n: int = 72) -> np.ndarray:
 
 def vehicle_of_world(drive: SimDrive, t_s: float, east: float, north: float) -> tuple[float, float]:
     """The vehicle-frame (x, y) of a world point at drive time t_s (the inverse of SimDrive.world_of_vehicle)."""
-    p = drive.traj.pose(t_s)
-    c, s = math.cos(float(p.yaw[0])), math.sin(float(p.yaw[0]))
-    dx, dy = east - float(p.x[0]), north - float(p.y[0])
-    return c * dx + s * dy, -s * dx + c * dy
+    return drive.pose.vehicle(t_s, east, north)

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tools.sim.matcher import wilson
+from tools.sim.truth import GOAL_DEPTH_M, GOAL_DIAMETER_M
 
 log = logging.getLogger("tools.measured")
 
@@ -27,11 +27,6 @@ ROOT = Path(__file__).resolve().parents[1]
 HEADING = "## Measured"
 PIPELINE_NAMES = {"fusion": "fusion (LiDAR)", "mono": "mono (camera only)", "both": "both (the tracker's queue)"}
 WITH_DETECTOR = {"fusion": "fusion (LiDAR + detector boxes)", "mono": "mono (camera, detector boxes)"}
-# the brief's accuracy goals hold for potholes at least this wide and deep
-GOAL_DIAMETER_M = 0.30
-GOAL_DEPTH_M = 0.025
-GOAL_DEPTH_ERR_MM = 5.0
-GOAL_DEPTH_ERR_PCT = 10.0
 SIZE_ORDER = ("small", "medium", "large")
 FULL_SET_PER_SPEED = 100  # the brief's accuracy targets are over >= 100 potholes per speed
 PLOTS = (
@@ -171,11 +166,6 @@ def size_table(ev: dict[str, Any]) -> list[str]:
     return _table(header, rows)
 
 
-def _mean_abs(rows: list[dict[str, Any]], key: str) -> float | None:
-    v = [abs(float(r[key])) for r in rows if isinstance(r.get(key), int | float)]
-    return sum(v) / len(v) if v else None
-
-
 def placed_table(ev: dict[str, Any]) -> list[str]:
     """Each pipeline's own final observations placed by the drive's true pose (no GNSS error, no tracker) beside
     the same pipeline's records as placed by GNSS: the difference is the placement's share."""
@@ -195,49 +185,23 @@ def placed_table(ev: dict[str, Any]) -> list[str]:
     return _table(header, rows)
 
 
-def goal_rows(ev: dict[str, Any]) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    """Per pipeline, the per-pothole rows of the goal class (>= 0.3 m across, >= 25 mm deep): all, dry, water."""
-    out: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for r in ev.get("potholes") or []:
-        d, dep = r.get("diameter_m"), r.get("depth_true_m")
-        if not isinstance(d, int | float) or not isinstance(dep, int | float):
-            continue
-        if d < GOAL_DIAMETER_M or dep < GOAL_DEPTH_M:
-            continue
-        g = out.setdefault(str(r.get("pipeline")), {"goal class": [], "dry": [], "water-filled": []})
-        g["goal class"].append(r)
-        g["water-filled" if r.get("water_filled") else "dry"].append(r)
-    return out
-
-
-def _within_depth_goal(r: dict[str, Any]) -> bool:
-    mm, pct = r.get("depth_err_mm"), r.get("depth_err_pct")
-    return (isinstance(mm, int | float) and abs(mm) <= GOAL_DEPTH_ERR_MM) or (
-        isinstance(pct, int | float) and abs(pct) <= GOAL_DEPTH_ERR_PCT
-    )
-
-
 def goal_table(ev: dict[str, Any]) -> list[str]:
-    """The brief's goal class scored against the brief's goals, split dry / water-filled (a LiDAR sees the water's
-    surface, a camera its reflection: the depth under water is not measured)."""
+    """The brief's goal class scored against the brief's goals (`by_goal_class` of the eval), dry and
+    water-filled apart."""
     header = ["pipeline", "potholes", "recall (95 % CI)", "depth error", "depth within 5 mm or 10 %",
               "volume error", "FHWA agreement (95 % CI)"]  # fmt: skip
     rows: list[list[str]] = []
-    for p, groups in _ordered(goal_rows(ev)):
-        for name, rs in groups.items():
-            if not rs:
+    for p, groups in _ordered(ev.get("by_goal_class") or {}):
+        for name, g in groups.items():
+            if not g or not g.get("truth"):
                 continue
-            hit = [r for r in rs if r.get("matched")]
-            sev = [r.get("severity_found") == r.get("severity_true") for r in hit if r.get("severity_found")]
-            within = [_within_depth_goal(r) for r in hit if r.get("depth_err_mm") is not None]
             rows.append([
-                f"{pipeline_name(ev, p)}: {name}", str(len(rs)),
-                _frac_ci(len(hit) / len(rs), wilson(len(hit), len(rs))),
-                f"{_num(_mean_abs(hit, 'depth_err_mm'), '{:.1f}', ' mm')} / "
-                f"{_num(_mean_abs(hit, 'depth_err_pct'), '{:.1f}', ' %')}",
-                _pct_of(sum(within) / len(within) if within else None),
-                _num(_mean_abs(hit, "volume_err_pct"), "{:.1f}", " %"),
-                _frac_ci(sum(sev) / len(sev), wilson(sum(sev), len(sev))) if sev else "–",
+                f"{pipeline_name(ev, p)}: {name}", str(g["truth"]), _frac_ci(g.get("recall"), g.get("recall_ci")),
+                f"{_num(g.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
+                f"{_num(g.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
+                _pct_of(g.get("depth_within_goal")),
+                _num(g.get("volume_err_pct_mean"), "{:.1f}", " %"),
+                _frac_ci(g.get("severity_fhwa_agreement"), g.get("severity_fhwa_agreement_ci")),
             ])  # fmt: skip
     return _table(header, rows)
 

@@ -146,26 +146,48 @@ def spearman_ci(a: list[float], b: list[float], resamples: int = 1000, seed: int
     return [float(lo), float(hi)]
 
 
+DEPTH_GOAL_MM = 5.0  # the brief: depth error <= 5 mm or 10 %
+DEPTH_GOAL_PCT = 10.0
+
+
+def _within_depth_goal(r: dict[str, Any]) -> bool:
+    mm, pct = r.get("depth_err_mm"), r.get("depth_err_pct")
+    return (mm is not None and abs(mm) <= DEPTH_GOAL_MM) or (pct is not None and abs(pct) <= DEPTH_GOAL_PCT)
+
+
+def rows_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Counts, recall with its Wilson interval, the matched potholes' mean absolute errors, the share of their
+    depths within the brief's goal and their FHWA agreement (with its interval), over per-pothole rows."""
+    hit = [r for r in rows if r["matched"]]
+    sev = [r["severity_found"] == r["severity_true"] for r in hit if r["severity_found"] is not None]
+    within = [_within_depth_goal(r) for r in hit if r.get("depth_err_mm") is not None]
+    return {
+        "truth": len(rows),
+        "matched": len(hit),
+        "recall": len(hit) / len(rows) if rows else None,
+        "recall_ci": matcher.wilson(len(hit), len(rows)),
+        "depth_err_mm_mean": _mean_abs(hit, "depth_err_mm"),
+        "depth_err_pct_mean": _mean_abs(hit, "depth_err_pct"),
+        "depth_within_goal": sum(within) / len(within) if within else None,
+        "area_err_pct_mean": _mean_abs(hit, "area_err_pct"),
+        "volume_err_pct_mean": _mean_abs(hit, "volume_err_pct"),
+        "severity_fhwa_agreement": sum(sev) / len(sev) if sev else None,
+        "severity_fhwa_agreement_ci": matcher.wilson(sum(sev), len(sev)),
+    }
+
+
 def size_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per size class (small < 0.3 m <= medium < 0.75 m <= large): counts, recall with its Wilson interval and
-    the mean absolute errors of the matched potholes of that class."""
-    out: dict[str, Any] = {}
-    for _, _, name in SIZE_CLASSES:
-        cls = [r for r in rows if r["size_class"] == name]
-        hit = [r for r in cls if r["matched"]]
-        sev = [r["severity_found"] == r["severity_true"] for r in hit if r["severity_found"] is not None]
-        out[name] = {
-            "truth": len(cls),
-            "matched": len(hit),
-            "recall": len(hit) / len(cls) if cls else None,
-            "recall_ci": matcher.wilson(len(hit), len(cls)),
-            "depth_err_mm_mean": _mean_abs(hit, "depth_err_mm"),
-            "depth_err_pct_mean": _mean_abs(hit, "depth_err_pct"),
-            "area_err_pct_mean": _mean_abs(hit, "area_err_pct"),
-            "volume_err_pct_mean": _mean_abs(hit, "volume_err_pct"),
-            "severity_fhwa_agreement": sum(sev) / len(sev) if sev else None,
-        }
-    return out
+    """Per size class (small < 0.3 m <= medium < 0.75 m <= large): :func:`rows_summary` of its potholes."""
+    return {name: rows_summary([r for r in rows if r["size_class"] == name]) for _, _, name in SIZE_CLASSES}
+
+
+def goal_class_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The brief's goal class (truth.in_goal_class), all of it, dry and water-filled (a LiDAR sees the water's
+    surface, a camera its reflection: the depth under water is not measured): :func:`rows_summary` of each."""
+    goal = [r for r in rows if r.get("diameter_m") is not None
+            and truth.in_goal_class(r["diameter_m"], r["depth_true_m"])]  # fmt: skip
+    return {"goal class": rows_summary(goal), "dry": rows_summary([r for r in goal if not r["water_filled"]]),
+            "water-filled": rows_summary([r for r in goal if r["water_filled"]])}  # fmt: skip
 
 
 def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
@@ -201,7 +223,7 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
                 rows += pothole_rows(tr, found, res, pipeline=p, speed_mph=speed, seed=seed, drive=drive.name)
                 entry[f"{p}_found"] = len(found)
             if isinstance(run.info.get("wall_start_s"), int | float):
-                pose = TruePose(sc)
+                pose = TruePose.of(sc)
                 for p in pipelines:
                     if p != "both" and run.found.get(p) is not None:
                         items = placed_by_truth(sc, run.messages, p, float(run.info["wall_start_s"]), pose)
@@ -226,6 +248,7 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
         "pipelines": figures,
         "by_speed": speed_figures,
         "by_size": {p: size_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},
+        "by_goal_class": {p: goal_class_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},
         "potholes": rows,
         "potholes_per_drive": args.potholes,
         "seed": args.seed,

@@ -30,6 +30,15 @@ GRID_M = 0.002
 SIZE_CLASSES = ((0.0, 0.3, "small"), (0.3, 0.75, "medium"), (0.75, 99.0, "large"))
 
 
+# the brief's accuracy goals hold for potholes at least this wide (mean plan diameter) and this deep
+GOAL_DIAMETER_M = 0.30
+GOAL_DEPTH_M = 0.025
+
+
+def in_goal_class(diameter_m: float, depth_m: float) -> bool:
+    return diameter_m >= GOAL_DIAMETER_M and depth_m >= GOAL_DEPTH_M
+
+
 def size_class(diameter_m: float) -> str:
     for lo, hi, name in SIZE_CLASSES:
         if lo <= diameter_m < hi:
