@@ -19,6 +19,7 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check edge drivers services tools tests
+	$(BIN)/ruff format --check edge drivers services tools tests
 	$(BIN)/mypy
 
 test: lint

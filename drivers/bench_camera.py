@@ -132,4 +132,3 @@ def bench_publish_bgr8() -> BenchReport:
 @register("camera.publish_jpeg")
 def bench_publish_jpeg() -> BenchReport:
     return _publish_bench("jpeg")
-

@@ -40,9 +40,13 @@ def hdl32e_dual_second(seed: int = 0) -> list[bytes]:
 
 def _lidar(port: int = 2368) -> LidarConfig:
     return LidarConfig(
-        model="HDL-32E", host="127.0.0.1", data_port=port, position_port=port + 1, sensor_subnet="127.0.0.0/8",
+        model="HDL-32E",
+        host="127.0.0.1",
+        data_port=port,
+        position_port=port + 1,
+        sensor_subnet="127.0.0.0/8",
         extrinsic=Extrinsic(xyz_m=(0.0, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0)),
-    )  # fmt: skip
+    )
 
 
 def _driver_pass(drv: VelodyneDriver, packets: list[bytes]) -> float:

@@ -182,8 +182,20 @@ class _Fix:
 
 
 def _values(fx: _Fix) -> tuple[object, ...]:
-    return (fx.mode, fx.quality, fx.utc_ns, fx.lat, fx.lon, fx.alt, fx.speed, fx.course, fx.hdop, fx.satellites,
-            fx.h_acc, fx.rmc_valid)  # fmt: skip
+    return (
+        fx.mode,
+        fx.quality,
+        fx.utc_ns,
+        fx.lat,
+        fx.lon,
+        fx.alt,
+        fx.speed,
+        fx.course,
+        fx.hdop,
+        fx.satellites,
+        fx.h_acc,
+        fx.rmc_valid,
+    )
 
 
 class EpochMerger:

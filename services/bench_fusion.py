@@ -60,7 +60,12 @@ def bench_sweep() -> BenchReport:
         measured=stats(samples),
         baseline_name="np.bincount of the same sweep into 5 cm cells",
         baseline=stats(base),
-        figures={"sweeps": len(samples), "points_per_sweep": int(np.median(n_points)), "observations": obs,
-                 "sweep_period_ms": 100.0, "median_ms": round(float(np.median(samples)) * 1e3, 2),
-                 "p95_ms": round(float(np.percentile(samples, 95)) * 1e3, 2)},
-    )  # fmt: skip
+        figures={
+            "sweeps": len(samples),
+            "points_per_sweep": int(np.median(n_points)),
+            "observations": obs,
+            "sweep_period_ms": 100.0,
+            "median_ms": round(float(np.median(samples)) * 1e3, 2),
+            "p95_ms": round(float(np.percentile(samples, 95)) * 1e3, 2),
+        },
+    )

@@ -66,8 +66,13 @@ def bench_wireframe() -> BenchReport:
         z, _b, _wf = wireframe.build(d, valid, cfg.lambda_sigma, cfg.delta_px, cfg.alpha_deg)
         severity(d, z, region_mask(z, valid, cfg.region_level), cfg, metric=True, area_m2=0.3)
 
-    return BenchReport("mono.wireframe_severity_per_roi", f"normalise, gradient, boundary, graph, score: {n}x{n} ROI",
-                       measure(run, 30), "goal 4 ms per ROI (brief)", constant(0.004))  # fmt: skip
+    return BenchReport(
+        "mono.wireframe_severity_per_roi",
+        f"normalise, gradient, boundary, graph, score: {n}x{n} ROI",
+        measure(run, 30),
+        "goal 4 ms per ROI (brief)",
+        constant(0.004),
+    )
 
 
 @register("mono.motion_depth_per_roi")
@@ -84,9 +89,13 @@ def bench_motion_depth() -> BenchReport:
     dis = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     x0, y0, x1, y1 = box
     a, b = np.ascontiguousarray(cur[y0:y1, x0:x1]), np.ascontiguousarray(prev[y0:y1, x0:x1])
-    return BenchReport("mono.motion_depth_per_roi", "warp + DIS flow + triangulation + plane fit, 160x60 px ROI",
-                       measure(lambda: src.patch(pair, box), 20), "bare cv2.DISOpticalFlow (medium) on the ROI",
-                       measure(lambda: dis.calc(a, b, None), 20))  # type: ignore[call-overload]  # fmt: skip
+    return BenchReport(
+        "mono.motion_depth_per_roi",
+        "warp + DIS flow + triangulation + plane fit, 160x60 px ROI",
+        measure(lambda: src.patch(pair, box), 20),
+        "bare cv2.DISOpticalFlow (medium) on the ROI",
+        measure(lambda: dis.calc(a, b, None), 20),  # type: ignore[call-overload]
+    )
 
 
 @register("mono.service_frame")
@@ -109,7 +118,11 @@ def bench_service_frame() -> BenchReport:
         state["t"] = t + 1_000_000_000
 
     st = measure(frame, 10, warmup=1)
-    return BenchReport("mono.service_frame", "one 1280x720 frame, no detector: band search (every frame) + ROIs "
-                       "(three potholes 6-10 m ahead) + tracks", st, "the 66.7 ms frame budget of 15 FPS (brief)",
-                       constant(1 / 15),
-                       figures={"fps": 1.0 / st.median, "rois_per_frame": float(np.mean(rois))})  # fmt: skip
+    return BenchReport(
+        "mono.service_frame",
+        "one 1280x720 frame, no detector: band search (every frame) + ROIs (three potholes 6-10 m ahead) + tracks",
+        st,
+        "the 66.7 ms frame budget of 15 FPS (brief)",
+        constant(1 / 15),
+        figures={"fps": 1.0 / st.median, "rois_per_frame": float(np.mean(rois))},
+    )

@@ -54,8 +54,14 @@ def bench_alert_lead_time() -> BenchReport:
     # a pothole closer to the start of the drive than the alert horizon can only be announced as early as
     # the drive (and the first fix) allows: report those apart
     horizon_m = cfg.tracker.alert_horizon_s * SPEED_MPH * 0.44704
-    beyond = [a.time_to_reach_s for a in second if a.kind == "known" and a.time_to_reach_s is not None
-              and a.uuid is not None and _start_distance(a, messages) > horizon_m]  # fmt: skip
+    beyond = [
+        a.time_to_reach_s
+        for a in second
+        if a.kind == "known"
+        and a.time_to_reach_s is not None
+        and a.uuid is not None
+        and _start_distance(a, messages) > horizon_m
+    ]
     first_seen = [max(o.position_m[0], 0.0) for o in messages if isinstance(o, Observation)]
     if not known:
         raise RuntimeError(f"no known-pothole alert on the second pass ({len(second)} alerts; run: {run.info})")

@@ -173,7 +173,11 @@ class DetectorService:
 def load_detector(cfg: Config) -> OnnxDetector:
     d = cfg.detector
     return OnnxDetector(
-        resolve_model(d.model), input_size=d.input_size, confidence=d.confidence, iou=d.iou, layout=d.layout,
+        resolve_model(d.model),
+        input_size=d.input_size,
+        confidence=d.confidence,
+        iou=d.iou,
+        layout=d.layout,
         threads=d.threads,
     )
 

@@ -59,14 +59,26 @@ def _worker(proc: Process, cfg: Config) -> None:
     scan_sub = bus.subscribe(keys.lidar_scan(v, f.lidar), LidarScan, depth=SCAN_DEPTH)
     speed_subs = [bus.subscribe(keys.vehicle_speed(v, c), VehicleSpeed) for c in cfg.can]
     fix_subs = [bus.subscribe(keys.gnss_fix(v, g), GnssFix) for g in cfg.gnss]
-    frame_sub = bus.subscribe(keys.camera_frame(v, f.camera), CameraFrame, latest=True, depth=4) \
-        if pipe.camera is not None else None  # fmt: skip
-    box_sub = bus.subscribe(keys.detector_boxes(v, f.camera), DetectionBoxes) \
-        if pipe.camera is not None and cfg.detector.enabled else None  # fmt: skip
+    frame_sub = (
+        bus.subscribe(keys.camera_frame(v, f.camera), CameraFrame, latest=True, depth=4)
+        if pipe.camera is not None
+        else None
+    )
+    box_sub = (
+        bus.subscribe(keys.detector_boxes(v, f.camera), DetectionBoxes)
+        if pipe.camera is not None and cfg.detector.enabled
+        else None
+    )
     proc.health.set_device("n/a")
     proc.health.set_state("starting", "waiting for speed and scans")
-    log.info("fusion lidar=%s camera=%s can=%s gnss=%s detector=%s", f.lidar, f.camera if pipe.camera else None,
-             list(cfg.can), list(cfg.gnss), box_sub is not None)  # fmt: skip
+    log.info(
+        "fusion lidar=%s camera=%s can=%s gnss=%s detector=%s",
+        f.lidar,
+        f.camera if pipe.camera else None,
+        list(cfg.can),
+        list(cfg.gnss),
+        box_sub is not None,
+    )
     mount_checked = False
     last_status = 0.0
     last_frame_mono = 0.0
@@ -106,27 +118,40 @@ def _worker(proc: Process, cfg: Config) -> None:
         pipe.errors.clear()
         if not mount_checked and len(pipe.ground_history) >= MOUNT_CHECK_SWEEPS:
             mount_checked = True
-            off = mount_mismatch(pipe.ground_history[:MOUNT_CHECK_SWEEPS], f.ground_tolerance_m,
-                                 f.ground_tolerance_deg)  # fmt: skip
+            off = mount_mismatch(pipe.ground_history[:MOUNT_CHECK_SWEEPS], f.ground_tolerance_m, f.ground_tolerance_deg)
             if off:
-                proc.health.error("mount_mismatch", f"[lidar.{f.lidar}].extrinsic disagrees with the road: {off}"
-                                  " (run `pothole calibrate lidar-ground`)")  # fmt: skip
+                proc.health.error(
+                    "mount_mismatch",
+                    f"[lidar.{f.lidar}].extrinsic disagrees with the road: {off}"
+                    " (run `pothole calibrate lidar-ground`)",
+                )
                 log.warning("LiDAR mount disagrees with the road: %s", off)
         now = time.monotonic()
         if now - last_status >= STATUS_PERIOD_S:
             last_status = now
-            _status(proc, pipe, mount_checked, now - last_frame_mono if frame_sub is not None else None,
-                    scan_sub.dropped)  # fmt: skip
+            _status(
+                proc, pipe, mount_checked, now - last_frame_mono if frame_sub is not None else None, scan_sub.dropped
+            )
     drained = _drain_backlog(proc, pipe, scan_sub, pub)
     c = pipe.counters
-    log.info("fusion stopping: sweeps=%d (%d of them buffered, processed at stop) scans_dropped=%d lag_max=%.2fs "
-             "provisional=%d final=%d no_odometry=%d bad_scan=%d ground_failed=%d", c.sweeps, drained,
-             scan_sub.dropped, lag_max_s, c.provisional, c.final, c.no_odometry, c.bad_scan,
-             c.ground_failed)  # fmt: skip
+    log.info(
+        "fusion stopping: sweeps=%d (%d of them buffered, processed at stop) scans_dropped=%d lag_max=%.2fs "
+        "provisional=%d final=%d no_odometry=%d bad_scan=%d ground_failed=%d",
+        c.sweeps,
+        drained,
+        scan_sub.dropped,
+        lag_max_s,
+        c.provisional,
+        c.final,
+        c.no_odometry,
+        c.bad_scan,
+        c.ground_failed,
+    )
 
 
-def _drain_backlog(proc: Process, pipe: FusionPipeline, scan_sub: Subscription[LidarScan],
-                   pub: Publication[Observation]) -> int:  # fmt: skip
+def _drain_backlog(
+    proc: Process, pipe: FusionPipeline, scan_sub: Subscription[LidarScan], pub: Publication[Observation]
+) -> int:
     """At stop, the scans already received and not yet processed (the service ran behind): processed while
     STOP_DRAIN_S lasts, so a pothole the vehicle has just passed is still measured. The number processed."""
     deadline = time.monotonic() + STOP_DRAIN_S
@@ -144,13 +169,22 @@ def _drain_backlog(proc: Process, pipe: FusionPipeline, scan_sub: Subscription[L
 
 
 def _log_observation(o: Observation) -> None:
-    log.info("observation %s id=%d x=%.2f y=%.2f depth=%.1fmm area=%.3fm2 coverage=%.2f conf=%.2f", o.status,
-             o.track_id, o.position_m[0], o.position_m[1], (o.depth_max_m or 0) * 1000, o.area_m2 or 0, o.coverage,
-             o.confidence)  # fmt: skip
+    log.info(
+        "observation %s id=%d x=%.2f y=%.2f depth=%.1fmm area=%.3fm2 coverage=%.2f conf=%.2f",
+        o.status,
+        o.track_id,
+        o.position_m[0],
+        o.position_m[1],
+        (o.depth_max_m or 0) * 1000,
+        o.area_m2 or 0,
+        o.coverage,
+        o.confidence,
+    )
 
 
-def _status(proc: Process, pipe: FusionPipeline, mount_checked: bool, frame_age_s: float | None,
-            scans_dropped: int = 0) -> None:  # fmt: skip
+def _status(
+    proc: Process, pipe: FusionPipeline, mount_checked: bool, frame_age_s: float | None, scans_dropped: int = 0
+) -> None:
     c = pipe.counters
     notes = []
     if scans_dropped:
@@ -163,8 +197,10 @@ def _status(proc: Process, pipe: FusionPipeline, mount_checked: bool, frame_age_
     if frame_age_s is not None and frame_age_s > 2.0:
         notes.append("no camera frames (observations without evidence)")
     degraded = bool(notes) or c.clock_mismatch > 0
-    text = (f"sweeps={c.sweeps} dropped={scans_dropped} mapped={c.points_mapped} provisional={c.provisional} "
-            f"final={c.final} odometry={pipe.odo.source} lidar_clock={clock} tiles={len(pipe.map.tiles)}")  # fmt: skip
+    text = (
+        f"sweeps={c.sweeps} dropped={scans_dropped} mapped={c.points_mapped} provisional={c.provisional} "
+        f"final={c.final} odometry={pipe.odo.source} lidar_clock={clock} tiles={len(pipe.map.tiles)}"
+    )
     if notes:
         text += "; " + "; ".join(notes)
     if not pipe.odo.ready or c.sweeps == 0:

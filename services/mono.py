@@ -40,8 +40,9 @@ class MonoService:
         cfg = proc.cfg
         bus = proc.require_bus()
         cam = cfg.mono.camera
-        self.frames = bus.subscribe(keys.camera_frame(proc.vehicle, cam), CameraFrame, latest=True,
-                                    depth=cfg.mono.max_gap_frames + 2)  # the newest few: earlier frames too
+        self.frames = bus.subscribe(
+            keys.camera_frame(proc.vehicle, cam), CameraFrame, latest=True, depth=cfg.mono.max_gap_frames + 2
+        )  # the newest few: earlier frames too
         self.boxes = bus.subscribe(keys.detector_boxes(proc.vehicle, cam), DetectionBoxes, depth=64)
         self.speeds = [bus.subscribe(keys.vehicle_speed(proc.vehicle, n), VehicleSpeed, depth=256) for n in cfg.can]
         self.pub = bus.publisher(keys.observation(proc.vehicle, "mono"), Observation, latest=False)
@@ -93,15 +94,30 @@ class MonoService:
         except DepthError as exc:
             self.proc.health.error("depth", f"frame seq {frame.seq}: {exc}")
             return
-        log.debug("frame seq=%d stamp=%d rois=%d (%s) measured=%d published=%d %.0f ms", frame.seq,
-                  frame.stamp_ns, res.rois, res.roi_source, res.measured, len(res.published), res.ms)
+        log.debug(
+            "frame seq=%d stamp=%d rois=%d (%s) measured=%d published=%d %.0f ms",
+            frame.seq,
+            frame.stamp_ns,
+            res.rois,
+            res.roi_source,
+            res.measured,
+            len(res.published),
+            res.ms,
+        )
         for e in res.errors:
             self.proc.health.error("roi", e)
         self.ms.append(res.ms)
         self.ms = self.ms[-50:]
         for track, status in res.published:
-            ob = to_observation(track, status, seq=self.seq, source=PROCESS_NAME, clock=frame.clock,
-                                recv_mono_ns=frame.recv_mono_ns, method=self.method)  # fmt: skip
+            ob = to_observation(
+                track,
+                status,
+                seq=self.seq,
+                source=PROCESS_NAME,
+                clock=frame.clock,
+                recv_mono_ns=frame.recv_mono_ns,
+                method=self.method,
+            )
             self.pub.put(ob)
             self.seq += 1
             self.proc.health.output(f"observations_{status}")
@@ -113,8 +129,11 @@ class MonoService:
         self._last_status = now
         ms = float(np.median(self.ms)) if self.ms else 0.0
         rois = "detector boxes" if self.detector_on else "motion-depth candidates"
-        self.proc.health.set_state("ok", f"depth {self.pipe.cfg.depth}, ROIs from {rois}, {ms:.0f} ms per frame, "
-                                         f"{len(self.pipe.tracks.tracks)} tracks")  # fmt: skip
+        self.proc.health.set_state(
+            "ok",
+            f"depth {self.pipe.cfg.depth}, ROIs from {rois}, {ms:.0f} ms per frame, "
+            f"{len(self.pipe.tracks.tracks)} tracks",
+        )
 
     def loop(self) -> None:
         log.info("mono running camera=%s depth=%s", self.pipe.cfg.camera, self.pipe.cfg.depth)
@@ -153,8 +172,15 @@ class MonoService:
         """At the end (SIGTERM): every track still open goes out final (the tracker stores on final)."""
         n = 0
         for track, status in self.pipe.flush():
-            ob = to_observation(track, status, seq=self.seq, source=PROCESS_NAME, clock=self.last_clock,
-                                recv_mono_ns=time.monotonic_ns(), method=self.method)  # fmt: skip
+            ob = to_observation(
+                track,
+                status,
+                seq=self.seq,
+                source=PROCESS_NAME,
+                clock=self.last_clock,
+                recv_mono_ns=time.monotonic_ns(),
+                method=self.method,
+            )
             self.pub.put(ob)
             self.seq += 1
             n += 1

@@ -30,24 +30,47 @@ def truth_and_found(scale: float) -> tuple[dict[str, Any], list[dict[str, Any]]]
     for i, (e, d, depth) in enumerate(((10.0, 0.2, 0.02), (30.0, 0.5, 0.04), (50.0, 1.0, 0.08))):
         lat, lon = anchor.to_latlon(e, 0.0)
         area = math.pi * (d / 2) ** 2
-        pots.append({
-            "id": f"p{i + 1:03d}", "lat": float(lat), "lon": float(lon),
-            "outline": _ellipse(anchor, e, 0.0, d / 2, d / 2),
-            "depth_max_m": depth, "area_m2": area, "volume_m3": area * depth / 2,
-            "severity_fhwa": "low" if depth < 0.025 else "moderate" if depth <= 0.05 else "high",
-            "size_class": size_class(d), "diameter_m": d, "water_filled": False,
-        })  # fmt: skip
+        pots.append(
+            {
+                "id": f"p{i + 1:03d}",
+                "lat": float(lat),
+                "lon": float(lon),
+                "outline": _ellipse(anchor, e, 0.0, d / 2, d / 2),
+                "depth_max_m": depth,
+                "area_m2": area,
+                "volume_m3": area * depth / 2,
+                "severity_fhwa": "low" if depth < 0.025 else "moderate" if depth <= 0.05 else "high",
+                "size_class": size_class(d),
+                "diameter_m": d,
+                "water_filled": False,
+            }
+        )
     truth = {"origin": {"lat_deg": ORIGIN[0], "lon_deg": ORIGIN[1]}, "potholes": pots, "distractors": []}
     found = []
     for p, e in ((pots[1], 30.0), (pots[2], 50.0)):
         lat, lon = anchor.to_latlon(e + 0.1 * scale, 0.0)
-        found.append({"lat": float(lat), "lon": float(lon), "depth_max_m": p["depth_max_m"] * (1 + 0.1 * scale),
-                      "area_m2": p["area_m2"] * (1 - 0.05 * scale), "volume_m3": p["volume_m3"] * (1 + 0.2 * scale),
-                      "severity_fhwa": p["severity_fhwa"],
-                      "outline": _ellipse(anchor, e + 0.1 * scale, 0.0, p["diameter_m"] / 2, p["diameter_m"] / 2)})
+        found.append(
+            {
+                "lat": float(lat),
+                "lon": float(lon),
+                "depth_max_m": p["depth_max_m"] * (1 + 0.1 * scale),
+                "area_m2": p["area_m2"] * (1 - 0.05 * scale),
+                "volume_m3": p["volume_m3"] * (1 + 0.2 * scale),
+                "severity_fhwa": p["severity_fhwa"],
+                "outline": _ellipse(anchor, e + 0.1 * scale, 0.0, p["diameter_m"] / 2, p["diameter_m"] / 2),
+            }
+        )
     lat, lon = anchor.to_latlon(80.0, 0.0)
-    found.append({"lat": float(lat), "lon": float(lon), "depth_max_m": 0.03, "area_m2": 0.1, "volume_m3": 0.001,
-                  "severity_fhwa": "moderate"})  # fmt: skip
+    found.append(
+        {
+            "lat": float(lat),
+            "lon": float(lon),
+            "depth_max_m": 0.03,
+            "area_m2": 0.1,
+            "volume_m3": 0.001,
+            "severity_fhwa": "moderate",
+        }
+    )
     return truth, found
 
 
@@ -87,19 +110,27 @@ def bench_result() -> dict[str, Any]:
 
     frame = BenchReport("mono.service_frame", "one frame", stats([0.030, 0.031, 0.050]), "budget", constant(0.0667))
     cpu = BenchReport(
-        "system.cpu_drive", "whole system", stats([80.0, 90.0, 120.0]), "the same processes with no drive playing",
-        stats([5.0, 6.0]), unit="%",
+        "system.cpu_drive",
+        "whole system",
+        stats([80.0, 90.0, 120.0]),
+        "the same processes with no drive playing",
+        stats([5.0, 6.0]),
+        unit="%",
         figures={
             "processes": {
                 "driver-velodyne-roof": {"drive_pct": 7.5, "idle_pct": 0.5, "in_system": True},
                 "service-fusion": {"drive_pct": 60.25, "idle_pct": 1.0, "in_system": True},
                 "sim-play": {"drive_pct": 4.0, "idle_pct": 2.0, "in_system": False},
             },
-            "system_drive_pct": 67.75, "system_idle_pct": 1.5, "cores": 2, "system_drive_pct_of_all_cores": 33.875,
-            "drive_s": 9.0, "idle_s": 6.0,
+            "system_drive_pct": 67.75,
+            "system_idle_pct": 1.5,
+            "cores": 2,
+            "system_drive_pct_of_all_cores": 33.875,
+            "drive_s": 9.0,
+            "idle_s": 6.0,
             "drive": {"speed_mph": 30.0, "length_m": 120.0, "potholes": 4, "seed": 1, "sensors": ["lidar"]},
         },
-    )  # fmt: skip
+    )
     rows = [frame.as_dict(), cpu.as_dict(), {"name": "velodyne.broken", "error": "RuntimeError: no | socket"}]
     rows[0]["wall_s"] = 1.0
     return {"benchmarks": rows, "wall_s": 10.0, "cores": 2, "commit": None}

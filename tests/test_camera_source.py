@@ -156,7 +156,6 @@ def test_make_frame_jpeg_decodes_to_the_image(tmp_path: Path) -> None:
     assert float(np.abs(decoded.astype(int) - g.image.astype(int)).mean()) < 3.0
 
 
-
 @pytest.mark.parametrize(
     ("values", "keys"),
     [

@@ -28,7 +28,9 @@ def test_echo_health_against_a_running_process(tmp_path: Path) -> None:
     try:
         r = subprocess.run(
             pothole_cmd("echo", "vehicle/test/speed", "--count", "5", "--timeout", "30", "--config", str(cfg)),
-            capture_output=True, text=True, timeout=60,
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
         assert r.returncode == 0, r.stderr
         lines = [json.loads(x) for x in r.stdout.splitlines()]
@@ -41,9 +43,21 @@ def test_echo_health_against_a_running_process(tmp_path: Path) -> None:
 
         save = tmp_path / "saved"
         r = subprocess.run(
-            pothole_cmd("echo", "pothole/v1/sim-001/camera/test/frame", "--count", "2", "--timeout", "30",
-                        "--save", str(save), "--config", str(cfg)),
-            capture_output=True, text=True, timeout=60,
+            pothole_cmd(
+                "echo",
+                "pothole/v1/sim-001/camera/test/frame",
+                "--count",
+                "2",
+                "--timeout",
+                "30",
+                "--save",
+                str(save),
+                "--config",
+                str(cfg),
+            ),
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
         assert r.returncode == 0, r.stderr
         frames = [json.loads(x) for x in r.stdout.splitlines()]
@@ -51,8 +65,12 @@ def test_echo_health_against_a_running_process(tmp_path: Path) -> None:
         img = np.load(save / str(frames[0]["seq"]) / "image.npy")
         assert img.shape == (100, 640, 3) and (img == frames[0]["seq"] % 256).all()
 
-        r = subprocess.run(pothole_cmd("health", "--json", "--wait", "2.5", "--config", str(cfg)),
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            pothole_cmd("health", "--json", "--wait", "2.5", "--config", str(cfg)),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 0, r.stderr
         procs = json.loads(r.stdout)["processes"]
         can = procs["driver-can-vehicle"]
@@ -61,8 +79,12 @@ def test_echo_health_against_a_running_process(tmp_path: Path) -> None:
         assert can["pid"] == pub.pid
         assert procs["driver-gps-main"] == {**procs["driver-gps-main"], "alive": False, "state": "down"}
 
-        r = subprocess.run(pothole_cmd("health", "--once", "--wait", "1.5", "--config", str(cfg)),
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            pothole_cmd("health", "--once", "--wait", "1.5", "--config", str(cfg)),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 0
         row = next(x for x in r.stdout.splitlines() if x.startswith("driver-can-vehicle"))
         assert " yes " in row and " ok " in row
@@ -75,7 +97,9 @@ def test_echo_times_out_with_status_1_when_nothing_arrives(tmp_path: Path) -> No
     cfg = make_config(tmp_path)
     r = subprocess.run(
         pothole_cmd("echo", "vehicle/none/speed", "--count", "1", "--timeout", "1", "--config", str(cfg)),
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert r.returncode == 1
     assert r.stdout == ""
@@ -83,8 +107,9 @@ def test_echo_times_out_with_status_1_when_nothing_arrives(tmp_path: Path) -> No
 
 
 def test_bench_json_reports_figures_and_ratios() -> None:
-    r = subprocess.run(pothole_cmd("bench", "--json", "messages.scan_58k_codec"), capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        pothole_cmd("bench", "--json", "messages.scan_58k_codec"), capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     (b,) = out["benchmarks"]

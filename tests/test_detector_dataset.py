@@ -61,8 +61,9 @@ def test_near_duplicates_csv_groups_are_joined(tmp_path: Path) -> None:
 
 def test_split_keeps_groups_whole_and_is_seeded() -> None:
     empty = np.zeros((0, 4), np.float32)
-    samples = [Sample(f"s/{i:02d}.jpg", Path(f"{i}.jpg"), Path(f"{i}.txt"), empty, np.zeros(0, np.int64))
-               for i in range(40)]
+    samples = [
+        Sample(f"s/{i:02d}.jpg", Path(f"{i}.jpg"), Path(f"{i}.txt"), empty, np.zeros(0, np.int64)) for i in range(40)
+    ]
     groups = [i // 2 for i in range(40)]  # pairs
     parts = split_by_group(samples, groups, seed=3, test_fraction=0.2, valid_fraction=0.1)
     where = {s.rel: name for name, items in parts.items() for s in items}
@@ -92,8 +93,10 @@ def test_no_test_photo_has_a_twin_in_training() -> None:
 
     def hashes(rels: list[str]) -> tuple[np.ndarray, np.ndarray]:
         ims = [cv2.imread(str(root / r), cv2.IMREAD_GRAYSCALE) for r in rels]
-        return (np.array([dhash_bits(i) for i in ims], np.int32),
-                np.array([dhash_bits(cv2.flip(i, 1)) for i in ims], np.int32))
+        return (
+            np.array([dhash_bits(i) for i in ims], np.int32),
+            np.array([dhash_bits(cv2.flip(i, 1)) for i in ims], np.int32),
+        )
 
     te, te_m = hashes(test)
     tr, _ = hashes(train)

@@ -107,8 +107,12 @@ def test_letterbox_blob_is_rgb_in_unit_range() -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(
-    w=st.integers(20, 2000), h=st.integers(20, 2000), fx=st.floats(0, 0.9), fy=st.floats(0, 0.9),
-    fw=st.floats(0.05, 0.1), fh=st.floats(0.05, 0.1),
+    w=st.integers(20, 2000),
+    h=st.integers(20, 2000),
+    fx=st.floats(0, 0.9),
+    fy=st.floats(0, 0.9),
+    fw=st.floats(0.05, 0.1),
+    fh=st.floats(0.05, 0.1),
 )
 def test_letterbox_mapping_round_trips(w: int, h: int, fx: float, fy: float, fw: float, fh: float) -> None:
     _, lb = letterbox(np.zeros((h, w, 3), np.uint8), 320)

@@ -83,8 +83,9 @@ def test_model_eval_cli_scores_a_folder(tmp_path: Path) -> None:
     images, labels = write_folder(tmp_path / "set")
     # the model's box at the 320 input: frame box (100, 100)-(200, 180) at scale 0.5, 40 px top padding
     model = constant_model(tmp_path / "m.onnx", yolov8_output([(75.0, 110.0, 50.0, 40.0, 0.9)], nc=1))
-    out = run_eval("--images", str(images), "--labels", str(labels), "--model", str(model), "--json",
-                   "--bootstrap", "100")
+    out = run_eval(
+        "--images", str(images), "--labels", str(labels), "--model", str(model), "--json", "--bootstrap", "100"
+    )
     assert out.returncode == 0, out.stderr
     rep = json.loads(out.stdout)
     for k in ("map50", "map50_ci", "map50_95", "precision", "recall", "f1", "images", "boxes"):
@@ -109,8 +110,15 @@ def test_shipped_model_reproduces_the_model_card_on_the_test_split() -> None:
     """`pothole model eval --split-file` on the de-duplicated test split gives the figures in the card."""
     root = test_data("pothole_images").parent
     card = json.loads((MODELS / "pothole-det.metrics.json").read_text())
-    out = run_eval("--split-file", str(REPO / "tools/train_detector/splits/test.txt"), "--data-root", str(root),
-                   "--json", "--threads", "2")
+    out = run_eval(
+        "--split-file",
+        str(REPO / "tools/train_detector/splits/test.txt"),
+        "--data-root",
+        str(root),
+        "--json",
+        "--threads",
+        "2",
+    )
     assert out.returncode == 0, out.stderr
     rep = json.loads(out.stdout)
     assert rep["model_sha256"] == card["model_sha256"]

@@ -129,8 +129,16 @@ def test_bad_frames_are_counted_and_the_service_goes_on(tmp_path: Path) -> None:
     det = start(tmp_path, "detector", "service", "detector", "--config", str(cfgpath))
 
     def frame(seq: int, encoding: str, data: np.ndarray) -> CameraFrame:
-        return CameraFrame(stamp_ns=1_000 + seq, recv_mono_ns=seq, seq=seq, source="test", width=W, height=H,
-                           encoding=encoding, image=Array.from_numpy(data))  # type: ignore[arg-type]
+        return CameraFrame(
+            stamp_ns=1_000 + seq,
+            recv_mono_ns=seq,
+            seq=seq,
+            source="test",
+            width=W,
+            height=H,
+            encoding=encoding,
+            image=Array.from_numpy(data),
+        )  # type: ignore[arg-type]
 
     try:
         assert health_sub.recv(timeout=20) is not None, det.log()

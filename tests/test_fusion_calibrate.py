@@ -33,8 +33,9 @@ def _correspondences(n: int = 12, noise_px: float = 0.3) -> np.ndarray:
 def test_lidar_camera_recovers_the_camera_extrinsic() -> None:
     cfg = load_config(shipped_config_path())
     cam, lidar = cfg.camera["front"], cfg.lidar["roof"]
-    res = solve_lidar_camera(_correspondences(), camera_matrix(cam.intrinsics), np.zeros(5),
-                             *extrinsic_rt(lidar.extrinsic))  # fmt: skip
+    res = solve_lidar_camera(
+        _correspondences(), camera_matrix(cam.intrinsics), np.zeros(5), *extrinsic_rt(lidar.extrinsic)
+    )
     assert res["xyz_m"] == pytest.approx(list(cam.extrinsic.xyz_m), abs=0.05)
     assert res["rpy_deg"] == pytest.approx(list(cam.extrinsic.rpy_deg), abs=0.3)
     assert float(res["rms_px"]) < 1.0  # type: ignore[arg-type]
@@ -43,26 +44,73 @@ def test_lidar_camera_recovers_the_camera_extrinsic() -> None:
 def test_cli_lidar_camera_prints_toml_and_names_bad_files(tmp_path: Path) -> None:
     f = tmp_path / "pts.csv"
     f.write_text("x,y,z,u,v\n" + "\n".join(",".join(f"{v:.6f}" for v in r) for r in _correspondences()))
-    out = subprocess.run([sys.executable, "-m", "edge", "calibrate", "lidar-camera", "--points", str(f), "--json"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "edge", "calibrate", "lidar-camera", "--points", str(f), "--json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
     assert res["toml"].startswith("[camera.front]\nextrinsic = { xyz_m = [1.6") and res["inliers"] >= 10
     bad = tmp_path / "few.csv"
     bad.write_text("1,2,3,4,5\n")
-    out = subprocess.run([sys.executable, "-m", "edge", "calibrate", "lidar-camera", "--points", str(bad)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "edge", "calibrate", "lidar-camera", "--points", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and "few.csv" in out.stderr and "at least 6" in out.stderr
 
 
 def test_cli_lidar_ground_from_a_simulated_pcap(tmp_path: Path) -> None:
     drive = tmp_path / "d"
-    subprocess.run([sys.executable, "-m", "edge", "sim", "render", "--random", "1", "--length-m", "40",
-                    "--speed-mph", "20", "--seed", "3", "--out", str(drive), "--sensors", "lidar"],
-                   check=True, cwd=ROOT, timeout=120, capture_output=True)  # fmt: skip
-    out = subprocess.run([sys.executable, "-m", "edge", "calibrate", "lidar-ground", "--pcap",
-                          str(drive / "lidar.pcap"), "--sweeps", "8", "--json"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "sim",
+            "render",
+            "--random",
+            "1",
+            "--length-m",
+            "40",
+            "--speed-mph",
+            "20",
+            "--seed",
+            "3",
+            "--out",
+            str(drive),
+            "--sensors",
+            "lidar",
+        ],
+        check=True,
+        cwd=ROOT,
+        timeout=120,
+        capture_output=True,
+    )
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "calibrate",
+            "lidar-ground",
+            "--pcap",
+            str(drive / "lidar.pcap"),
+            "--sweeps",
+            "8",
+            "--json",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
     assert res["height_m"] == pytest.approx(1.9, abs=0.03) and res["pitch_deg"] == pytest.approx(15.0, abs=0.4)
@@ -128,13 +176,20 @@ def _render_board_image(pose: tuple[float, ...], k: np.ndarray, size: tuple[int,
         uv = (pc @ k.T)[:, :2] / pc[:, 2:3]
         return np.round((uv * ss + (ss - 1) / 2) * 16).astype(np.int32)
 
-    bg = cv2.resize(rng.uniform(60, 170, (h // 40, w // 40)).astype(np.float32), (w * ss, h * ss),
-                    interpolation=cv2.INTER_CUBIC)  # fmt: skip
+    bg = cv2.resize(
+        rng.uniform(60, 170, (h // 40, w // 40)).astype(np.float32), (w * ss, h * ss), interpolation=cv2.INTER_CUBIC
+    )
     img = np.clip(bg, 0, 255).astype(np.uint8)
     cols, rows = BOARD
     m = MARGIN_M + SQUARE_M
-    panel = np.array([[-m, -m], [(cols - 1) * SQUARE_M + m, -m], [(cols - 1) * SQUARE_M + m, (rows - 1) * SQUARE_M + m],
-                      [-m, (rows - 1) * SQUARE_M + m]])  # fmt: skip
+    panel = np.array(
+        [
+            [-m, -m],
+            [(cols - 1) * SQUARE_M + m, -m],
+            [(cols - 1) * SQUARE_M + m, (rows - 1) * SQUARE_M + m],
+            [-m, (rows - 1) * SQUARE_M + m],
+        ]
+    )
     pp = px(panel)
     assert (pp >= 0).all() and (pp[:, 0] < w * ss * 16).all() and (pp[:, 1] < h * ss * 16).all(), "board off-image"
     cv2.fillPoly(img, [pp], 235, lineType=cv2.LINE_8, shift=4)
@@ -166,8 +221,13 @@ def _board_cloud(pose: tuple[float, ...], seed: int, range_noise_m: float = 0.01
     local = (hit - o_bl) @ r_bl  # board coordinates
     cols, rows = BOARD
     m = MARGIN_M + SQUARE_M
-    on = (s > 0) & (local[:, 0] >= -m) & (local[:, 0] <= (cols - 1) * SQUARE_M + m) & (local[:, 1] >= -m) & (
-        local[:, 1] <= (rows - 1) * SQUARE_M + m)  # fmt: skip
+    on = (
+        (s > 0)
+        & (local[:, 0] >= -m)
+        & (local[:, 0] <= (cols - 1) * SQUARE_M + m)
+        & (local[:, 1] >= -m)
+        & (local[:, 1] <= (rows - 1) * SQUARE_M + m)
+    )
     board = d[on] * (s[on] + rng.normal(0.0, range_noise_m, int(on.sum())))[:, None]
     centre = o_bl + r_bl @ np.array([(cols - 1) * SQUARE_M / 2, (rows - 1) * SQUARE_M / 2, 0.0])
     clutter = centre + rng.uniform(-1.0, 1.0, (250, 3))
@@ -193,8 +253,10 @@ def _write_cloud(path: Path, pts: np.ndarray) -> None:
     if path.suffix == ".ply":
         write_ply(path, pts)
     elif path.suffix == ".pcd":
-        head = (f"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(pts)}\n"
-                f"HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\nDATA ascii\n")  # fmt: skip
+        head = (
+            f"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(pts)}\n"
+            f"HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\nDATA ascii\n"
+        )
         path.write_text(head + "\n".join(f"{x:.5f} {y:.5f} {z:.5f}" for x, y, z in pts) + "\n")
     else:
         np.save(path, pts)
@@ -220,8 +282,20 @@ def _pairs_file(path: Path, pairs: list[tuple[Path, Path]]) -> Path:
 
 
 def _calibrate_board(pairs: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-m", "edge", "calibrate", "lidar-camera", "--board", f"{BOARD[0]}x{BOARD[1]}",
-           "--square-m", str(SQUARE_M), "--pairs", str(pairs), *extra]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "edge",
+        "calibrate",
+        "lidar-camera",
+        "--board",
+        f"{BOARD[0]}x{BOARD[1]}",
+        "--square-m",
+        str(SQUARE_M),
+        "--pairs",
+        str(pairs),
+        *extra,
+    ]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
 
 
@@ -240,8 +314,10 @@ def board_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert cv2.imwrite(str(d / "no_board.png"), blank)
     _pairs_file(d / "absent.csv", [pairs[0], (d / "no_board.png", pairs[1][1]), *pairs[2:]])
     # three poses at different places, the board always turned the same way: parallel normals
-    same = [_write_pose(d, f"par{i}", (x, y, z, 20.0, 10.0, 0.0), 50 + i)
-            for i, (x, y, z) in enumerate([(4.0, 0.5, 1.1), (4.6, -0.6, 1.3), (3.8, 0.0, 0.9)])]  # fmt: skip
+    same = [
+        _write_pose(d, f"par{i}", (x, y, z, 20.0, 10.0, 0.0), 50 + i)
+        for i, (x, y, z) in enumerate([(4.0, 0.5, 1.1), (4.6, -0.6, 1.3), (3.8, 0.0, 0.9)])
+    ]
     _pairs_file(d / "parallel.csv", same)
     # a cloud that missed the board (a few stray points)
     np.save(d / "sparse.npy", np.random.default_rng(2).uniform(2.0, 4.0, (12, 3)))
@@ -277,8 +353,9 @@ def test_board_calibration_recovers_the_camera_extrinsic(board_result: dict[str,
     assert board_result["ok"] is True
 
 
-def test_board_calibration_toml_round_trips_through_the_config_loader(board_result: dict[str, object],
-                                                                       tmp_path: Path) -> None:  # fmt: skip
+def test_board_calibration_toml_round_trips_through_the_config_loader(
+    board_result: dict[str, object], tmp_path: Path
+) -> None:
     import tomllib
 
     import tomli_w
@@ -295,8 +372,9 @@ def test_board_calibration_toml_round_trips_through_the_config_loader(board_resu
     assert list(got.xyz_m) == ext["xyz_m"] and list(got.rpy_deg) == ext["rpy_deg"]
 
 
-def _corner_error_px(ext_xyz: tuple[float, ...], ext_rpy: tuple[float, ...], lidar_pts: np.ndarray,
-                     detected: np.ndarray) -> float:  # fmt: skip
+def _corner_error_px(
+    ext_xyz: tuple[float, ...], ext_rpy: tuple[float, ...], lidar_pts: np.ndarray, detected: np.ndarray
+) -> float:
     from edge.config import Extrinsic
 
     cfg = load_config(shipped_config_path())

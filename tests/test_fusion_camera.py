@@ -73,14 +73,28 @@ def drive() -> Drive:
 
 def _boxes_msg(f: CameraFrame, boxes: list[Box]) -> DetectionBoxes:
     a = np.asarray(boxes, np.float32).reshape(-1, 4)
-    return DetectionBoxes(stamp_ns=f.stamp_ns, recv_mono_ns=0, seq=f.seq, source="test-detector", clock=f.clock,
-                          frame_seq=f.seq, width=f.width, height=f.height, boxes=Array.from_numpy(a),
-                          scores=Array.from_numpy(np.full(len(a), 0.9, np.float32)),
-                          classes=Array.from_numpy(np.zeros(len(a), np.int32)))  # fmt: skip
+    return DetectionBoxes(
+        stamp_ns=f.stamp_ns,
+        recv_mono_ns=0,
+        seq=f.seq,
+        source="test-detector",
+        clock=f.clock,
+        frame_seq=f.seq,
+        width=f.width,
+        height=f.height,
+        boxes=Array.from_numpy(a),
+        scores=Array.from_numpy(np.full(len(a), 0.9, np.float32)),
+        classes=Array.from_numpy(np.zeros(len(a), np.int32)),
+    )
 
 
-def _run(dr: Drive, *, frames: bool = True, stop_s: float | None = None,
-         boxes: Callable[[float], list[tuple[int, Box]]] | None = None) -> Run:  # fmt: skip
+def _run(
+    dr: Drive,
+    *,
+    frames: bool = True,
+    stop_s: float | None = None,
+    boxes: Callable[[float], list[tuple[int, Box]]] | None = None,
+) -> Run:
     """The drive through a pipeline: per sweep speeds, fixes, then its frames (each with its boxes: (pothole index
     or -1, box) at the frame's drive time), then the scan, like the service's loop."""
     pipe = FusionPipeline.from_config(dr.d.cfg)
@@ -154,8 +168,9 @@ def test_the_pipelines_projector_agrees_with_the_renderer(drive: Drive) -> None:
 def test_final_observations_carry_evidence_of_a_fed_frame(drive: Drive, lidar_run: Run, camera_run: Run) -> None:
     buffer_ns = drive.d.cfg.fusion.frame_buffer_s * 1e9
     # no frames: no evidence anywhere, and the LiDAR decides the same with or without the camera
-    assert lidar_run.scan_obs and all(o.evidence_jpeg is None and o.newest_frame_stamp_ns is None
-                                      for o in lidar_run.scan_obs)  # fmt: skip
+    assert lidar_run.scan_obs and all(
+        o.evidence_jpeg is None and o.newest_frame_stamp_ns is None for o in lidar_run.scan_obs
+    )
     assert _lidar_view(camera_run.scan_obs) == _lidar_view(lidar_run.scan_obs)
     finals = [o for o in camera_run.scan_obs if o.status == "final"]
     assert sorted(j for o in finals if (j := drive.pothole_of(o)) is not None) == [0, 1, 2] and len(finals) == 3

@@ -24,9 +24,33 @@ def test_sim_drive_through_drivers_and_fusion_service(tmp_path: Path) -> None:
     cfgpath = make_config(tmp_path)
     cfg = load_config(cfgpath)
     drive = tmp_path / "drive"
-    subprocess.run([sys.executable, "-m", "edge", "sim", "render", "--random", "3", "--length-m", "60",
-                    "--speed-mph", "30", "--seed", "7", "--out", str(drive), "--sensors", "truth,gnss,can,lidar",
-                    "--config", str(cfgpath)], check=True, cwd=ROOT, timeout=120, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "sim",
+            "render",
+            "--random",
+            "3",
+            "--length-m",
+            "60",
+            "--speed-mph",
+            "30",
+            "--seed",
+            "7",
+            "--out",
+            str(drive),
+            "--sensors",
+            "truth,gnss,can,lidar",
+            "--config",
+            str(cfgpath),
+        ],
+        check=True,
+        cwd=ROOT,
+        timeout=120,
+        capture_output=True,
+    )
     procs = [
         start(tmp_path, "velodyne", "driver", "velodyne", "--name", "roof", "--config", str(cfgpath)),
         start(tmp_path, "gps", "driver", "gps", "--name", "main", "--config", str(cfgpath)),
@@ -39,8 +63,12 @@ def test_sim_drive_through_drivers_and_fusion_service(tmp_path: Path) -> None:
         health_sub = bus.subscribe(keys.health(cfg.vehicle.id, "service-fusion"), Health, latest=True)
         assert wait_for(lambda: health_sub.pending() > 0, 20), procs[3].log()
         time.sleep(1.0)
-        play = subprocess.run([sys.executable, "-m", "edge", "sim", "play", str(drive), "--config", str(cfgpath)],
-                              cwd=ROOT, timeout=90, capture_output=True)  # fmt: skip
+        play = subprocess.run(
+            [sys.executable, "-m", "edge", "sim", "play", str(drive), "--config", str(cfgpath)],
+            cwd=ROOT,
+            timeout=90,
+            capture_output=True,
+        )
         assert play.returncode == 0, play.stderr[-2000:]
         time.sleep(1.5)
         obs = [r.msg for r in obs_sub.drain()]
@@ -63,8 +91,7 @@ def test_sim_drive_through_drivers_and_fusion_service(tmp_path: Path) -> None:
     assert health and "sweeps=" in health[-1].status
     # every scan the driver published was processed, the last ones at stop if the service ran behind
     published = re.search(r"stopped data=\d+ .* scans=(\d+)", procs[0].log())
-    counted = re.search(r"fusion stopping: sweeps=(\d+) .*scans_dropped=(\d+) .*no_odometry=(\d+) bad_scan=(\d+)",
-                        log)  # fmt: skip
+    counted = re.search(r"fusion stopping: sweeps=(\d+) .*scans_dropped=(\d+) .*no_odometry=(\d+) bad_scan=(\d+)", log)
     assert published and counted, (procs[0].log()[-500:], log[-1000:])
     sweeps, dropped, no_odo, bad = (int(g) for g in counted.groups())
     assert dropped == 0 and sweeps + no_odo + bad == int(published.group(1)), (published.group(0), counted.group(0))

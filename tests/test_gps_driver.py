@@ -182,13 +182,31 @@ def test_echo_shows_fixes_and_time_status_and_sigterm_is_clean(tmp_path: Path) -
     data = test_data("nmea", "ublox-neo-m9n-nmea.log").read_bytes()
     rig = Rig(tmp_path)
     echo_fix = start(
-        tmp_path, "echo-fix", "echo", "gnss/main/fix", "--count", "5", "--timeout", "20",
-        "--config", str(rig.cfgpath), stdout=subprocess.PIPE,
-    )  # fmt: skip
+        tmp_path,
+        "echo-fix",
+        "echo",
+        "gnss/main/fix",
+        "--count",
+        "5",
+        "--timeout",
+        "20",
+        "--config",
+        str(rig.cfgpath),
+        stdout=subprocess.PIPE,
+    )
     echo_time = start(
-        tmp_path, "echo-time", "echo", "gnss/main/time", "--count", "2", "--timeout", "20",
-        "--config", str(rig.cfgpath), stdout=subprocess.PIPE,
-    )  # fmt: skip
+        tmp_path,
+        "echo-time",
+        "echo",
+        "gnss/main/time",
+        "--count",
+        "2",
+        "--timeout",
+        "20",
+        "--config",
+        str(rig.cfgpath),
+        stdout=subprocess.PIPE,
+    )
     try:
         time.sleep(1.5)  # let the echo sessions connect
         rig.feed(data)
@@ -234,9 +252,19 @@ def test_recording_holds_the_bytes_read_and_replays(tmp_path: Path) -> None:
         keys.gnss_fix(load_config(cfg2).vehicle.id, "main"), GnssFix, depth=1000
     )
     replay = start(
-        tmp_path, "replay", "replay", "nmea", str(joined), "--to", port2, "--rate", "20", "--hold-s", "2.5",
+        tmp_path,
+        "replay",
+        "replay",
+        "nmea",
+        str(joined),
+        "--to",
+        port2,
+        "--rate",
+        "20",
+        "--hold-s",
+        "2.5",
         stdout=subprocess.PIPE,
-    )  # fmt: skip
+    )
     assert replay.popen.stdout is not None
     assert replay.popen.stdout.readline().decode().strip() == port2
     driver = start(tmp_path, "gps2", "driver", "gps", "--name", "main", "--config", str(cfg2))

@@ -20,9 +20,24 @@ def _strict(text: str) -> dict[str, object]:
 
 
 def test_bench_json_selection_and_metadata() -> None:
-    out = subprocess.run([sys.executable, "-m", "edge", "bench", "--json", "geometry.", "messages.",
-                          "--exclude", "geometry.profile", "messages."],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "bench",
+            "--json",
+            "geometry.",
+            "messages.",
+            "--exclude",
+            "geometry.profile",
+            "messages.",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     res = _strict(out.stdout)
     names = [b["name"] for b in res["benchmarks"]]  # type: ignore[attr-defined]

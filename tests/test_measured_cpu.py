@@ -26,8 +26,10 @@ def test_parse_stat_with_a_command_name_holding_spaces_and_parentheses() -> None
 
 def test_process_labels_are_the_system_names() -> None:
     py = sys.executable
-    assert process_label([py, "-m", "edge", "driver", "velodyne", "--name", "roof", "--config", "x"]) == \
-        "driver-velodyne-roof"
+    assert (
+        process_label([py, "-m", "edge", "driver", "velodyne", "--name", "roof", "--config", "x"])
+        == "driver-velodyne-roof"
+    )
     assert process_label([py, "-m", "edge", "service", "fusion", "--config", "x"]) == "service-fusion"
     assert process_label([py, "-m", "edge", "sim", "play", "DIR"]) == "sim-play"
     assert process_label(["/usr/bin/pothole", "bench"]) == "pothole-bench"
@@ -36,8 +38,15 @@ def test_process_labels_are_the_system_names() -> None:
 
 
 def test_sampler_sees_a_busy_child_and_not_an_idle_one() -> None:
-    busy = [sys.executable, "-c", "import time\nt=time.process_time()\nwhile time.process_time()-t<0.8: pass",
-            "-m", "edge", "service", "busy"]  # fmt: skip
+    busy = [
+        sys.executable,
+        "-c",
+        "import time\nt=time.process_time()\nwhile time.process_time()-t<0.8: pass",
+        "-m",
+        "edge",
+        "service",
+        "busy",
+    ]
     with CpuSampler(interval_s=0.05) as sampler:
         procs = [subprocess.Popen(busy), subprocess.Popen(["sleep", "1.2"])]
         for p in procs:

@@ -23,10 +23,33 @@ CONTRACT = {"speeds_mph", "drives_per_speed", "rendered", "pipelines", "drives"}
 def test_one_drive_eval_with_rows_sizes_and_plots(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     cfgpath = make_config(tmp_path)
-    out = subprocess.run([sys.executable, "-m", "edge", "eval", "--drives", "1", "--speeds", "30", "--potholes", "2",
-                          "--pipeline", "fusion", "--json", "--work", str(tmp_path / "work"), "--config", str(cfgpath),
-                          "--plots", str(tmp_path / "plots")],
-                         cwd=ROOT, capture_output=True, text=True, timeout=400)  # fmt: skip
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "eval",
+            "--drives",
+            "1",
+            "--speeds",
+            "30",
+            "--potholes",
+            "2",
+            "--pipeline",
+            "fusion",
+            "--json",
+            "--work",
+            str(tmp_path / "work"),
+            "--config",
+            str(cfgpath),
+            "--plots",
+            str(tmp_path / "plots"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout)
     assert set(res) >= CONTRACT | {"by_speed", "by_size", "potholes", "commit"}
@@ -78,8 +101,9 @@ def test_spearman_interval_brackets_the_estimate_and_narrows_with_pairs() -> Non
     rng = np.random.default_rng(3)
     depth = rng.uniform(0.01, 0.12, 200)
     score = depth + rng.normal(0, 0.03, 200)
-    rows = [{"matched": True, "score_found": float(s), "depth_true_m": float(d)}
-            for s, d in zip(score, depth, strict=True)]  # fmt: skip
+    rows = [
+        {"matched": True, "score_found": float(s), "depth_true_m": float(d)} for s, d in zip(score, depth, strict=True)
+    ]
     big = score_rank_agreement(rows)
     small = score_rank_agreement(rows[:20])
     lo, hi = big["score_depth_spearman_ci"]

@@ -43,13 +43,23 @@ def test_rows_carry_signed_errors_of_the_paired_found_pothole() -> None:
 @needs_matplotlib
 def test_plots_cli_from_json_and_its_errors(tmp_path: Path) -> None:
     (tmp_path / "eval.json").write_text(json.dumps(eval_result()))
-    out = subprocess.run([sys.executable, "-m", "tools.sim.plots", str(tmp_path / "eval.json"), str(tmp_path / "p")],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "tools.sim.plots", str(tmp_path / "eval.json"), str(tmp_path / "p")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert len(out.stdout.split()) == 4
     (tmp_path / "bad.json").write_text(json.dumps({"pipelines": {}}))
-    out = subprocess.run([sys.executable, "-m", "tools.sim.plots", str(tmp_path / "bad.json"), str(tmp_path / "q")],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "tools.sim.plots", str(tmp_path / "bad.json"), str(tmp_path / "q")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2 and "bad.json" in out.stderr and "potholes" in out.stderr
 
 
@@ -58,9 +68,25 @@ def test_eval_truth_found_with_plots(tmp_path: Path) -> None:
     tr, found = truth_and_found(scale=1.0)
     (tmp_path / "truth.json").write_text(json.dumps(tr))
     (tmp_path / "found.json").write_text(json.dumps(found))
-    out = subprocess.run([sys.executable, "-m", "edge", "eval", "--truth", str(tmp_path / "truth.json"), "--found",
-                          str(tmp_path / "found.json"), "--json", "--plots", str(tmp_path / "p")],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "eval",
+            "--truth",
+            str(tmp_path / "truth.json"),
+            "--found",
+            str(tmp_path / "found.json"),
+            "--json",
+            "--plots",
+            str(tmp_path / "p"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     fig = json.loads(out.stdout)
     assert fig["matched"] == 2 and fig["false_positives"] == 1
@@ -72,12 +98,18 @@ def test_without_matplotlib_eval_still_works_and_plots_fail_first(tmp_path: Path
     (tmp_path / "truth.json").write_text(json.dumps(tr))
     (tmp_path / "found.json").write_text(json.dumps(found))
     argv = ["eval", "--truth", str(tmp_path / "truth.json"), "--found", str(tmp_path / "found.json"), "--json"]
-    no_mpl = ("import sys; sys.modules['matplotlib'] = None; from edge.cli.main import main; "
-              "sys.exit(main(sys.argv[1:]))")
+    no_mpl = (
+        "import sys; sys.modules['matplotlib'] = None; from edge.cli.main import main; sys.exit(main(sys.argv[1:]))"
+    )
     out = subprocess.run([sys.executable, "-c", no_mpl, *argv], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["matched"] == 2
-    out = subprocess.run([sys.executable, "-c", no_mpl, *argv, "--plots", str(tmp_path / "p")], cwd=ROOT,
-                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", no_mpl, *argv, "--plots", str(tmp_path / "p")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2 and "matplotlib" in out.stderr and out.stdout == ""
     assert not (tmp_path / "p").exists()

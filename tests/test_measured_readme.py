@@ -41,13 +41,22 @@ def _write(tmp_path: Path, ev: dict[str, object], bench: dict[str, object], read
     (tmp_path / "eval.json").write_text(json.dumps(ev))
     (tmp_path / "bench.json").write_text(json.dumps(bench))
     (tmp_path / "README.md").write_text(readme)
-    return ["--eval", str(tmp_path / "eval.json"), "--bench", str(tmp_path / "bench.json"),
-            "--readme", str(tmp_path / "README.md"), "--commit", "abc1234"]  # fmt: skip
+    return [
+        "--eval",
+        str(tmp_path / "eval.json"),
+        "--bench",
+        str(tmp_path / "bench.json"),
+        "--readme",
+        str(tmp_path / "README.md"),
+        "--commit",
+        "abc1234",
+    ]
 
 
 def _run(args: list[str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tools.measured", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "tools.measured", *args], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
 
 
 def test_section_replaced_in_place_with_the_figures_and_the_rest_kept(tmp_path: Path) -> None:
@@ -134,8 +143,9 @@ def test_goal_class_table_scores_the_brief_goals_and_splits_water() -> None:
     rows = [r for r in ev["potholes"] if r["pipeline"] == "fusion"]
     goal = [r for r in rows if r["diameter_m"] >= 0.3]
     assert len(goal) == 4 and all(r["matched"] for r in goal)
-    for r, (mm, pct, water) in zip(goal, ((3.0, 30.0, False), (12.0, 9.0, False), (12.0, 15.0, True),
-                                          (-40.0, -50.0, True)), strict=True):  # fmt: skip
+    for r, (mm, pct, water) in zip(
+        goal, ((3.0, 30.0, False), (12.0, 9.0, False), (12.0, 15.0, True), (-40.0, -50.0, True)), strict=True
+    ):
         r["depth_err_mm"], r["depth_err_pct"], r["water_filled"] = mm, pct, water
     ev["by_goal_class"] = {"fusion": goal_class_table(rows)}
     table = "\n".join(measured.goal_table(ev))

@@ -104,9 +104,17 @@ def _scan() -> LidarScan:
     xyz = np.random.default_rng(1).normal(size=(n, 3)).astype(np.float32)
     u8 = np.zeros(n, np.uint8)
     return LidarScan(
-        stamp_ns=1, recv_mono_ns=2, seq=3, source="t", model="VLP-32C", return_mode="strongest",
-        xyz=Array.from_numpy(xyz), t_offset_s=Array.from_numpy(np.zeros(n, np.float32)),
-        ring=Array.from_numpy(u8), intensity=Array.from_numpy(u8), return_type=Array.from_numpy(u8),
+        stamp_ns=1,
+        recv_mono_ns=2,
+        seq=3,
+        source="t",
+        model="VLP-32C",
+        return_mode="strongest",
+        xyz=Array.from_numpy(xyz),
+        t_offset_s=Array.from_numpy(np.zeros(n, np.float32)),
+        ring=Array.from_numpy(u8),
+        intensity=Array.from_numpy(u8),
+        return_type=Array.from_numpy(u8),
     )
 
 

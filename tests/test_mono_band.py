@@ -52,8 +52,7 @@ def test_closed_form_heights_are_exact(yaw_rate: float) -> None:
 
 
 def settings(**kw: float) -> BandSettings:
-    base = dict(near_m=5.0, far_m=12.0, half_width_m=2.7, scale=0.5, min_depth_m=0.015, min_size_m=0.15,
-                max_rois=3)  # fmt: skip
+    base = dict(near_m=5.0, far_m=12.0, half_width_m=2.7, scale=0.5, min_depth_m=0.015, min_size_m=0.15, max_rois=3)
     base.update(kw)
     return BandSettings(**base)  # type: ignore[arg-type]
 
@@ -81,7 +80,7 @@ def test_paint_mask_marks_a_stripe_not_the_asphalt() -> None:
     cv2.line(img, (700, 600), (660, 330), 230, 8)  # a lane line
     m = band.paint_mask(img)
     x0, y0 = band.band[0], band.band[1]
-    on_line = m[int((450 - y0) * 0.5), int((680 - x0) * 0.5) - 2: int((680 - x0) * 0.5) + 3]
+    on_line = m[int((450 - y0) * 0.5), int((680 - x0) * 0.5) - 2 : int((680 - x0) * 0.5) + 3]
     assert on_line.any()
     # away from the line (more than 24 px): the texture is not paint
     rows, cols = np.mgrid[0 : m.shape[0], 0 : m.shape[1]]
@@ -107,9 +106,23 @@ def test_background_follows_the_crown_and_keeps_the_pothole() -> None:
 def meas(x: float, y: float, stamp: int, length: float = 0.4) -> Measurement:
     half = length / 2
     sq = np.array([[-half, -0.2], [half, -0.2], [half, 0.2], [-half, 0.2]]) + np.array([x, y])
-    return Measurement(stamp, None, (0, 0, 10, 10), "metric", (x, y), sq.astype(np.float32), 0.16, length, 0.4,
-                       0.5, "moderate", 0.1, np.zeros((0, 2), np.float32), np.zeros((0, 2), np.int32),
-                       depth_max_m=0.05)  # fmt: skip
+    return Measurement(
+        stamp,
+        None,
+        (0, 0, 10, 10),
+        "metric",
+        (x, y),
+        sq.astype(np.float32),
+        0.16,
+        length,
+        0.4,
+        0.5,
+        "moderate",
+        0.1,
+        np.zeros((0, 2), np.float32),
+        np.zeros((0, 2), np.int32),
+        depth_max_m=0.05,
+    )
 
 
 def test_a_spike_seen_once_is_never_published_a_pothole_seen_twice_is() -> None:

@@ -35,8 +35,9 @@ def test_pipeline_measures_and_places_the_pothole_in_its_box() -> None:
         pipe.push_speed(stamp, float(pose.speed[0]), float(pose.yaw_rate[0]))
         res = pipe.process(frame_at(30, k, sim), stamp, true_box(pipe.cam, traj, t, surf.potholes[0].outline()))
         published += [(tk, st, stamp, t) for tk, st in res.published]
-    published += [(tk, st, tk.newest_frame_stamp_ns, (tk.newest_frame_stamp_ns - 10**18) / 1e9)
-                  for tk, st in pipe.flush()]  # fmt: skip
+    published += [
+        (tk, st, tk.newest_frame_stamp_ns, (tk.newest_frame_stamp_ns - 10**18) / 1e9) for tk, st in pipe.flush()
+    ]
     assert published, "no observation"
     p = surf.potholes[0]
 

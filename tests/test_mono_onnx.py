@@ -26,9 +26,12 @@ def red_times_two_model(path: Path) -> Path:
         helper.make_node("Constant", [], ["two"], value=numpy_helper.from_array(np.array(2.0, np.float32))),
         helper.make_node("Mul", ["r", "two"], ["depth"]),
     ]
-    graph = helper.make_graph(nodes, "tiny_depth",
-                              [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, H, W])],
-                              [helper.make_tensor_value_info("depth", TensorProto.FLOAT, [1, 1, H, W])])  # fmt: skip
+    graph = helper.make_graph(
+        nodes,
+        "tiny_depth",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, H, W])],
+        [helper.make_tensor_value_info("depth", TensorProto.FLOAT, [1, 1, H, W])],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     onnx.checker.check_model(model)

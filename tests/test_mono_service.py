@@ -59,21 +59,48 @@ def test_service_publishes_observations_from_the_camera_driver(tmp_path: Path) -
         while not stop.wait(0.1):
             if seq % 5 == 0:  # boxes again and again: the first may go out before the service's session is routed
                 for i, b in enumerate(boxes):
-                    box_pub.put(DetectionBoxes(
-                        stamp_ns=epoch + round(i * SPACING_S * 1e9), recv_mono_ns=0, seq=i, source="test",
-                        frame_seq=i, width=1280, height=720, boxes=Array.from_numpy(b),
-                        scores=Array.from_numpy(np.ones(1, np.float32)),
-                        classes=Array.from_numpy(np.zeros(1, np.int32))))  # fmt: skip
-            speed_pub.put(VehicleSpeed(stamp_ns=time.time_ns(), recv_mono_ns=time.monotonic_ns(), seq=seq,
-                                       source="test", speed_mps=true_speed, yaw_rate_rps=0.0))  # fmt: skip
+                    box_pub.put(
+                        DetectionBoxes(
+                            stamp_ns=epoch + round(i * SPACING_S * 1e9),
+                            recv_mono_ns=0,
+                            seq=i,
+                            source="test",
+                            frame_seq=i,
+                            width=1280,
+                            height=720,
+                            boxes=Array.from_numpy(b),
+                            scores=Array.from_numpy(np.ones(1, np.float32)),
+                            classes=Array.from_numpy(np.zeros(1, np.int32)),
+                        )
+                    )
+            speed_pub.put(
+                VehicleSpeed(
+                    stamp_ns=time.time_ns(),
+                    recv_mono_ns=time.monotonic_ns(),
+                    seq=seq,
+                    source="test",
+                    speed_mps=true_speed,
+                    yaw_rate_rps=0.0,
+                )
+            )
             seq += 1
 
     th = threading.Thread(target=speeds, daemon=True)
     th.start()
     try:
         time.sleep(2.5)  # the service's session is up and subscribed
-        camera = start(tmp_path, "camera", "driver", "camera", "--name", "front", "--config", str(cfgpath),
-                       "--epoch-ns", str(epoch))  # fmt: skip
+        camera = start(
+            tmp_path,
+            "camera",
+            "driver",
+            "camera",
+            "--name",
+            "front",
+            "--config",
+            str(cfgpath),
+            "--epoch-ns",
+            str(epoch),
+        )
         try:
             got = [r.msg for r in collect(obs, 3, timeout=len(ks) * SPACING_S + 15)]
         finally:

@@ -30,14 +30,25 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def scene() -> Scenario:
-    return from_dict({
-        "scenario": {"name": "cam", "seed": 5},
-        "road": {"length_m": 20.0},
-        "vehicle": {"speed_mph": 25.0},
-        "potholes": [{"s_m": 8.0, "t_m": -1.8, "length_m": 1.0, "width_m": 0.8, "depth_m": 0.06, "id": "a"},
-                     {"s_m": 9.5, "t_m": -2.8, "length_m": 0.5, "width_m": 0.4, "depth_m": 0.04, "id": "b",
-                      "water_fill": 0.5}],
-    })  # fmt: skip
+    return from_dict(
+        {
+            "scenario": {"name": "cam", "seed": 5},
+            "road": {"length_m": 20.0},
+            "vehicle": {"speed_mph": 25.0},
+            "potholes": [
+                {"s_m": 8.0, "t_m": -1.8, "length_m": 1.0, "width_m": 0.8, "depth_m": 0.06, "id": "a"},
+                {
+                    "s_m": 9.5,
+                    "t_m": -2.8,
+                    "length_m": 0.5,
+                    "width_m": 0.4,
+                    "depth_m": 0.04,
+                    "id": "b",
+                    "water_fill": 0.5,
+                },
+            ],
+        }
+    )
 
 
 def test_pixels_inside_a_pothole_map_back_inside_its_outline() -> None:
@@ -131,18 +142,60 @@ def test_sim_play_emits_udp_nmea_and_slcan(tmp_path: Path) -> None:
     cfgpath = make_config(tmp_path)
     cfg = load_config(cfgpath)
     drive = tmp_path / "drive"
-    subprocess.run([sys.executable, "-m", "edge", "sim", "render", "--random", "2", "--length-m", "40",
-                    "--speed-mph", "30", "--seed", "2", "--out", str(drive), "--sensors", "truth,gnss,can,lidar",
-                    "--config", str(cfgpath)], check=True, cwd=ROOT, timeout=120, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "sim",
+            "render",
+            "--random",
+            "2",
+            "--length-m",
+            "40",
+            "--speed-mph",
+            "30",
+            "--seed",
+            "2",
+            "--out",
+            str(drive),
+            "--sensors",
+            "truth,gnss,can,lidar",
+            "--config",
+            str(cfgpath),
+        ],
+        check=True,
+        cwd=ROOT,
+        timeout=120,
+        capture_output=True,
+    )
     lidar = cfg.lidar["roof"]
     data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     data.bind(("127.0.0.1", lidar.data_port))
     data.settimeout(5.0)
     ready = tmp_path / "ready"
     t_start = time.time()
-    play = subprocess.Popen([sys.executable, "-m", "edge", "sim", "play", str(drive), "--config", str(cfgpath),
-                             "--ready-file", str(ready), "--rate", "0.5", "--device-wait", "0"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    play = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "sim",
+            "play",
+            str(drive),
+            "--config",
+            str(cfgpath),
+            "--ready-file",
+            str(ready),
+            "--rate",
+            "0.5",
+            "--device-wait",
+            "0",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.time() + 20
         while not ready.exists() and time.time() < deadline:
@@ -179,17 +232,51 @@ def test_sim_play_emits_udp_nmea_and_slcan(tmp_path: Path) -> None:
 
 
 CONTRACT_KEYS = {
-    "recall", "precision", "recall_ci", "precision_ci", "depth_err_mm_mean", "depth_err_pct_mean",
-    "area_err_pct_mean", "volume_err_pct_mean", "severity_fhwa_agreement", "position_err_m_mean", "duplicates",
-    "matched", "truth", "found", "false_positives",
+    "recall",
+    "precision",
+    "recall_ci",
+    "precision_ci",
+    "depth_err_mm_mean",
+    "depth_err_pct_mean",
+    "area_err_pct_mean",
+    "volume_err_pct_mean",
+    "severity_fhwa_agreement",
+    "position_err_m_mean",
+    "duplicates",
+    "matched",
+    "truth",
+    "found",
+    "false_positives",
 }
 
 
 def test_eval_drives_prints_the_contract_keys(tmp_path: Path) -> None:
     cfgpath = make_config(tmp_path)
-    out = subprocess.run([sys.executable, "-m", "edge", "eval", "--drives", "1", "--speeds", "30", "--potholes", "2",
-                          "--pipeline", "fusion", "--json", "--work", str(tmp_path / "work"), "--config", str(cfgpath)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=400)  # fmt: skip
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edge",
+            "eval",
+            "--drives",
+            "1",
+            "--speeds",
+            "30",
+            "--potholes",
+            "2",
+            "--pipeline",
+            "fusion",
+            "--json",
+            "--work",
+            str(tmp_path / "work"),
+            "--config",
+            str(cfgpath),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout)
     assert set(res["pipelines"]) == {"fusion"}

@@ -24,21 +24,38 @@ DEFAULT = ROOT / "tools" / "sim" / "scenarios" / "default.toml"
 
 
 def hump_scene(curvature: float = 0.004) -> Scenario:
-    return from_dict({
-        "scenario": {"name": "perf", "seed": 7},
-        "road": {"length_m": 30.0, "curves": [{"start_m": 5.0, "length_m": 20.0, "curvature_per_m": curvature}]},
-        "vehicle": {"speed_mph": 25.0},
-        "potholes": [{"s_m": 9.0, "t_m": -1.8, "length_m": 0.9, "width_m": 0.7, "depth_m": 0.07, "id": "a",
-                      "irregularity": 0.3},
-                     {"s_m": 10.3, "t_m": -2.2, "length_m": 0.4, "width_m": 0.3, "depth_m": 0.05, "id": "b",
-                      "water_fill": 0.6}],
-        "distractors": [{"kind": "speed_hump", "s_m": 14.0, "t_m": 0.0, "length_m": 3.7, "width_m": 7.2,
-                         "height_m": 0.075},
-                        {"kind": "manhole", "s_m": 8.0, "t_m": -0.8, "length_m": 0.6, "width_m": 0.6,
-                         "height_m": -0.01},
-                        {"kind": "shadow", "s_m": 11.0, "t_m": -1.0, "length_m": 2.0, "width_m": 1.0,
-                         "height_m": 0.0}],
-    })  # fmt: skip
+    return from_dict(
+        {
+            "scenario": {"name": "perf", "seed": 7},
+            "road": {"length_m": 30.0, "curves": [{"start_m": 5.0, "length_m": 20.0, "curvature_per_m": curvature}]},
+            "vehicle": {"speed_mph": 25.0},
+            "potholes": [
+                {
+                    "s_m": 9.0,
+                    "t_m": -1.8,
+                    "length_m": 0.9,
+                    "width_m": 0.7,
+                    "depth_m": 0.07,
+                    "id": "a",
+                    "irregularity": 0.3,
+                },
+                {
+                    "s_m": 10.3,
+                    "t_m": -2.2,
+                    "length_m": 0.4,
+                    "width_m": 0.3,
+                    "depth_m": 0.05,
+                    "id": "b",
+                    "water_fill": 0.6,
+                },
+            ],
+            "distractors": [
+                {"kind": "speed_hump", "s_m": 14.0, "t_m": 0.0, "length_m": 3.7, "width_m": 7.2, "height_m": 0.075},
+                {"kind": "manhole", "s_m": 8.0, "t_m": -0.8, "length_m": 0.6, "width_m": 0.6, "height_m": -0.01},
+                {"kind": "shadow", "s_m": 11.0, "t_m": -1.0, "length_m": 2.0, "width_m": 1.0, "height_m": 0.0},
+            ],
+        }
+    )
 
 
 def test_fast_pothole_depression_equals_the_definition() -> None:

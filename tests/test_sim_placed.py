@@ -18,8 +18,9 @@ WALL_S = 1_765_000_000.0  # drive time 0 on the rebased device clocks
 def _at(o: Observation, x: float, y: float, stamp_s: float) -> Observation:
     ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     outline = np.stack([x + 0.2 * np.cos(ang), y + 0.2 * np.sin(ang)], axis=1).astype(np.float32)
-    return msgspec.structs.replace(o, position_m=(x, y, 0.0), outline_m=Array.from_numpy(outline),
-                                   stamp_ns=round(stamp_s * 1e9))  # fmt: skip
+    return msgspec.structs.replace(
+        o, position_m=(x, y, 0.0), outline_m=Array.from_numpy(outline), stamp_ns=round(stamp_s * 1e9)
+    )
 
 
 def test_finals_are_placed_by_the_true_pose_at_their_stamp() -> None:
@@ -35,8 +36,11 @@ def test_finals_are_placed_by_the_true_pose_at_their_stamp() -> None:
         msgs.append(_at(base, x + 0.6, y, WALL_S + t))  # a first final, 0.6 m off ...
         msgs.append(_at(base, x, y, WALL_S + t))  # ... updated: the last final counts
         msgs.append(_at(observation(0, 0.0, (0.0, 0.0), track_id=k + 1), x + 5.0, y, WALL_S + t))  # provisional
-        msgs.append(_at(observation(0, 0.0, (0.0, 0.0), track_id=k + 1, pipeline="mono", status="final"),
-                        x - 5.0, y, WALL_S + t))  # fmt: skip
+        msgs.append(
+            _at(
+                observation(0, 0.0, (0.0, 0.0), track_id=k + 1, pipeline="mono", status="final"), x - 5.0, y, WALL_S + t
+            )
+        )
     found = placed_by_truth(sc, msgs, "fusion", WALL_S, tp)
     res = matcher.match(tr, found)
     assert len(found) == len(tr["potholes"]) == len(res.pairs) and res.false_positives == 0

@@ -28,14 +28,17 @@ SENSORS = ("truth", "gnss", "can", "lidar")
 
 
 def small(**vehicle: object) -> Scenario:
-    return from_dict({
-        "scenario": {"name": "small", "seed": 3},
-        "road": {"length_m": 25.0, "grade": 0.0, "cross_slope": 0.0},
-        "vehicle": {"speed_mph": 20.0, "wander_m": 0.0, **vehicle},
-        "potholes": [{"s_m": 9.0, "t_m": -1.8, "length_m": 1.0, "width_m": 0.8, "depth_m": 0.08, "id": "big"}],
-        "distractors": [{"kind": "manhole", "s_m": 14.0, "t_m": -1.8, "length_m": 0.6, "width_m": 0.6,
-                         "height_m": -0.008}],
-    })  # fmt: skip
+    return from_dict(
+        {
+            "scenario": {"name": "small", "seed": 3},
+            "road": {"length_m": 25.0, "grade": 0.0, "cross_slope": 0.0},
+            "vehicle": {"speed_mph": 20.0, "wander_m": 0.0, **vehicle},
+            "potholes": [{"s_m": 9.0, "t_m": -1.8, "length_m": 1.0, "width_m": 0.8, "depth_m": 0.08, "id": "big"}],
+            "distractors": [
+                {"kind": "manhole", "s_m": 14.0, "t_m": -1.8, "length_m": 0.6, "width_m": 0.6, "height_m": -0.008}
+            ],
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -118,8 +121,9 @@ def to_world(scen: Scenario, cfg: Config, pts: np.ndarray, t_s: np.ndarray) -> n
     return np.einsum("nij,nj->ni", rb, body) + np.stack([pose.x, pose.y, pose.z], axis=1)
 
 
-def test_pcap_decodes_with_velodyne_decoder_and_returns_lie_on_the_surface(drives: tuple[Path, Path],
-                                                                          cfg: Config) -> None:  # fmt: skip
+def test_pcap_decodes_with_velodyne_decoder_and_returns_lie_on_the_surface(
+    drives: tuple[Path, Path], cfg: Config
+) -> None:
     scans = decoded_scans(drives[0] / "lidar.pcap")
     assert len(scans) >= 25
     udp = read_udp(drives[0] / "lidar.pcap")
@@ -153,7 +157,8 @@ def test_pothole_returns_sit_at_its_depth_and_respect_occlusion(cfg: Config) -> 
     inner = rho < 0.5
     assert inner.sum() > 50
     base = surf.road.base_height_st(*surf.road.st(h[inner, 0], h[inner, 1])) + surf.road.roughness(
-        h[inner, 0], h[inner, 1])  # fmt: skip
+        h[inner, 0], h[inner, 1]
+    )
     drop = base - h[inner, 2]
     expect = pot.spec.depth_m * (1 - rho[inner] ** 6)
     assert np.abs(drop - expect).max() < 0.002
@@ -193,9 +198,15 @@ def test_body_pitch_shows_in_the_returns(cfg: Config) -> None:
     # braking from 30 mph to a stop on a flat road: the nose dips, and the ground seen through the fixed
     # extrinsic tilts by the body pitch
     base = small()
-    scen = replace(base, road=replace(base.road, length_m=80.0), vehicle=replace(
-        base.vehicle, speed_mph=None,
-        segments=(_seg(until_m=60.0, mph=30.0), _seg(stop_s=1.0), _seg(until_m=80.0, mph=10.0))))  # fmt: skip
+    scen = replace(
+        base,
+        road=replace(base.road, length_m=80.0),
+        vehicle=replace(
+            base.vehicle,
+            speed_mph=None,
+            segments=(_seg(until_m=60.0, mph=30.0), _seg(stop_s=1.0), _seg(until_m=80.0, mph=10.0)),
+        ),
+    )
     surf = Surface(scen)
     traj = Trajectory(surf, scen.vehicle, scen.seed)
     braking = np.flatnonzero(traj.accel < -1.8)

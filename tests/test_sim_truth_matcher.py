@@ -118,8 +118,17 @@ def test_duplicate_shift_and_distractor_each_show_in_their_figure(default_truth:
     far = found.pop(0)
     far["lat"] += 5.0 / 111_000  # 5 m away: no longer that pothole
     man = next(d for d in default_truth["distractors"] if d["kind"] == "manhole")
-    found += [far, {"lat": man["lat"], "lon": man["lon"], "depth_max_m": 0.01, "area_m2": 0.28,
-                    "volume_m3": 0.002, "severity_fhwa": "low"}]  # fmt: skip
+    found += [
+        far,
+        {
+            "lat": man["lat"],
+            "lon": man["lon"],
+            "depth_max_m": 0.01,
+            "area_m2": 0.28,
+            "volume_m3": 0.002,
+            "severity_fhwa": "low",
+        },
+    ]
     s = matcher.summarise([matcher.match(default_truth, found)])
     assert s["matched"] == 11 and s["recall"] == pytest.approx(11 / 12)
     assert s["false_positives"] == 2
@@ -151,15 +160,25 @@ def test_eval_command_truth_found(tmp_path: Path, default_truth: dict) -> None:
     truth.write(default_truth, tp)
     fp = tmp_path / "found.json"
     fp.write_text(json.dumps(perfect(default_truth)[:6]))
-    out = subprocess.run([sys.executable, "-m", "edge", "eval", "--truth", str(tp), "--found", str(fp), "--json"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "edge", "eval", "--truth", str(tp), "--found", str(fp), "--json"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
     assert res["recall"] == 0.5 and res["precision"] == 1.0 and res["matched"] == 6
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps([{"lat": "x", "lon": 1}]))
-    out = subprocess.run([sys.executable, "-m", "edge", "eval", "--truth", str(tp), "--found", str(bad)],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "edge", "eval", "--truth", str(tp), "--found", str(bad)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     assert out.returncode == 2 and "item 0" in out.stderr and "'lat'" in out.stderr
 
 

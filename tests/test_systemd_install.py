@@ -233,8 +233,10 @@ def test_units_give_way_as_edge_priority_says() -> None:
 def test_apply_nice_lowers_a_child_and_leaves_fusion_alone() -> None:
     from edge.priority import apply_nice
 
-    kids = {name: subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-            for name in ("service-mono", "service-fusion")}  # fmt: skip
+    kids = {
+        name: subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+        for name in ("service-mono", "service-fusion")
+    }
     try:
         for name, p in kids.items():
             apply_nice(name, p.pid)

@@ -119,8 +119,15 @@ def test_gnss_outage_observations_dead_reckoned_not_dropped(tmp_path: Path) -> N
 def _lagging_drive(queue: Queue, cfg: TrackerConfig, lag_s: float) -> TrackerEngine:
     """Drive north past a pothole at n=40 whose observations (fusion, final close) reach the tracker ``lag_s``
     after their stamps: a service lagging its sensors."""
-    eng = TrackerEngine(cfg, queue, (1.0, 0.0), ProvenanceBase("t", "c", "k", ""), source="test",
-                        publish_alert=lambda _a: None, publish_pothole=lambda _p: None)  # fmt: skip
+    eng = TrackerEngine(
+        cfg,
+        queue,
+        (1.0, 0.0),
+        ProvenanceBase("t", "c", "k", ""),
+        source="test",
+        publish_alert=lambda _a: None,
+        publish_pothole=lambda _p: None,
+    )
     dt = 1 / 30
     in_flight: list[tuple[float, object]] = []
     for i in range(int(100 / V / dt)):

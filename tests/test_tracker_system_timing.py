@@ -17,12 +17,20 @@ FIX_LATENCY = 6  # ticks of 1/30 s: a fix is delivered 0.2 s after its instant (
 
 
 def _engine(queue: Queue) -> TrackerEngine:
-    return TrackerEngine(TrackerConfig(), queue, (1.0, 0.0), ProvenanceBase("t", "c", "k", ""), source="test",
-                         publish_alert=lambda _a: None, publish_pothole=lambda _p: None)  # fmt: skip
+    return TrackerEngine(
+        TrackerConfig(),
+        queue,
+        (1.0, 0.0),
+        ProvenanceBase("t", "c", "k", ""),
+        source="test",
+        publish_alert=lambda _a: None,
+        publish_pothole=lambda _p: None,
+    )
 
 
-def _drive(queue: Queue, make: dict[int, tuple[tuple[float, float], str]], *, fix_north_bias: float = 0.0,
-           fix_at: float = 0.0) -> TrackerEngine:  # fmt: skip
+def _drive(
+    queue: Queue, make: dict[int, tuple[tuple[float, float], str]], *, fix_north_bias: float = 0.0, fix_at: float = 0.0
+) -> TrackerEngine:
     """North at V for 60 m; fixes every 0.1 s, delivered FIX_LATENCY late and carrying a position bias that
     jumps at ``fix_at`` seconds; observations of ``make`` {track_id: (pothole ENU, status)} on arrival."""
     eng = _engine(queue)
@@ -61,8 +69,9 @@ def test_unconfirmed_previews_are_not_stored_and_confirmed_ones_are(tmp_path: Pa
             eng.on_fix(fix(t, north, V, i))
             eng.on_speed(speed(t, V))
             if 9.9 <= 40.0 - north < 10.4:
-                eng.on_observation(observation(t, north, (0.5, 40.0), track_id=2, status="provisional", seq=i,
-                                               depth=0.09))  # fmt: skip
+                eng.on_observation(
+                    observation(t, north, (0.5, 40.0), track_id=2, status="provisional", seq=i, depth=0.09)
+                )
             if 1.4 <= 40.0 - north < 1.6:
                 eng.on_observation(observation(t, north, (0.5, 40.0), track_id=2, status="final", seq=i))
             eng.tick()

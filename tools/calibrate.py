@@ -113,8 +113,9 @@ def read_correspondences(path: str) -> np.ndarray:
     return a
 
 
-def camera_extrinsic(r_ol: np.ndarray, t_ol: np.ndarray, lidar_r: np.ndarray,
-                     lidar_t: np.ndarray) -> tuple[list[float], list[float]]:  # fmt: skip
+def camera_extrinsic(
+    r_ol: np.ndarray, t_ol: np.ndarray, lidar_r: np.ndarray, lidar_t: np.ndarray
+) -> tuple[list[float], list[float]]:
     """The camera's extrinsic (xyz_m, rpy_deg: body -> vehicle) from LiDAR -> optical and the LiDAR's extrinsic."""
     # vehicle -> optical = (lidar -> optical) o (vehicle -> lidar)
     r_ov = r_ol @ lidar_r.T
@@ -125,13 +126,15 @@ def camera_extrinsic(r_ol: np.ndarray, t_ol: np.ndarray, lidar_r: np.ndarray,
     return [float(v) for v in t_cam], [math.degrees(roll), math.degrees(pitch), math.degrees(yaw)]
 
 
-def solve_lidar_camera(corr: np.ndarray, k: np.ndarray, dist: np.ndarray, lidar_r: np.ndarray,
-                       lidar_t: np.ndarray) -> dict[str, object]:  # fmt: skip
+def solve_lidar_camera(
+    corr: np.ndarray, k: np.ndarray, dist: np.ndarray, lidar_r: np.ndarray, lidar_t: np.ndarray
+) -> dict[str, object]:
     """Camera extrinsic (body -> vehicle) from LiDAR-frame points and their pixels."""
     obj = corr[:, :3].reshape(-1, 1, 3)
     img = corr[:, 3:5].reshape(-1, 1, 2)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, k, dist, reprojectionError=8.0, iterationsCount=500,
-                                             flags=cv2.SOLVEPNP_ITERATIVE)  # fmt: skip
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        obj, img, k, dist, reprojectionError=8.0, iterationsCount=500, flags=cv2.SOLVEPNP_ITERATIVE
+    )
     if not ok or inl is None or len(inl) < 6:
         raise CliError("solvePnPRansac found no consistent pose (check the correspondences)")
     idx = inl.reshape(-1)
@@ -171,8 +174,9 @@ def _lidar_camera(cfg: Config, args: argparse.Namespace) -> dict[str, object]:
     lr, lt = extrinsic_rt(cfg.lidar[lidar_name].extrinsic)
     if args.board is not None:
         return _lidar_camera_board(cam_name, cam, lr, lt, args)
-    res = solve_lidar_camera(read_correspondences(args.points), camera_matrix(cam.intrinsics),
-                             dist_coeffs(cam.intrinsics), lr, lt)  # fmt: skip
+    res = solve_lidar_camera(
+        read_correspondences(args.points), camera_matrix(cam.intrinsics), dist_coeffs(cam.intrinsics), lr, lt
+    )
     res["toml"] = _extrinsic_toml(cam_name, res["xyz_m"], res["rpy_deg"])  # type: ignore[arg-type]
     res["ok"] = float(res["rms_px"]) <= args.max_error_px  # type: ignore[arg-type]
     return res
@@ -220,12 +224,15 @@ def read_pairs(path: str) -> list[tuple[Path, Path]]:
     if len(rows) < 3:
         raise CliError(f"{p}: {len(rows)} board poses; the board calibration needs at least 3")
     base = p.parent
-    return [(base / a if not Path(a).is_absolute() else Path(a), base / b if not Path(b).is_absolute() else Path(b))
-            for a, b in rows]  # fmt: skip
+    return [
+        (base / a if not Path(a).is_absolute() else Path(a), base / b if not Path(b).is_absolute() else Path(b))
+        for a, b in rows
+    ]
 
 
-def _lidar_camera_board(cam_name: str, cam: CameraConfig, lidar_r: np.ndarray, lidar_t: np.ndarray,
-                        args: argparse.Namespace) -> dict[str, object]:  # fmt: skip
+def _lidar_camera_board(
+    cam_name: str, cam: CameraConfig, lidar_r: np.ndarray, lidar_t: np.ndarray, args: argparse.Namespace
+) -> dict[str, object]:
     from edge.geometry import board_calibration as bc
     from edge.geometry.cloud_io import read_cloud
     from edge.geometry.errors import GeometryError
@@ -246,8 +253,10 @@ def _lidar_camera_board(cam_name: str, cam: CameraConfig, lidar_r: np.ndarray, l
         if img is None:
             raise CliError(f"{img_path} ({where}): cannot read the image")
         if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
-            raise CliError(f"{img_path} ({where}): {img.shape[1]}x{img.shape[0]} image; camera.{cam_name}'s "
-                           f"intrinsics are for {cam.width}x{cam.height}")  # fmt: skip
+            raise CliError(
+                f"{img_path} ({where}): {img.shape[1]}x{img.shape[0]} image; camera.{cam_name}'s "
+                f"intrinsics are for {cam.width}x{cam.height}"
+            )
         corners = bc.find_board_corners(img, cols, rows)
         if corners is None:
             raise CliError(f"{img_path} ({where}): no {cols}x{rows} checkerboard found in the image")
@@ -257,37 +266,56 @@ def _lidar_camera_board(cam_name: str, cam: CameraConfig, lidar_r: np.ndarray, l
             raise CliError(f"{img_path} ({where}): {e}") from None
         try:
             pts = read_cloud(cloud_path).points
-            clouds.append(bc.board_from_cloud(pts, threshold_m=args.plane_threshold_m,
-                                              min_points=args.min_board_points))  # fmt: skip
+            clouds.append(
+                bc.board_from_cloud(pts, threshold_m=args.plane_threshold_m, min_points=args.min_board_points)
+            )
         except GeometryError as e:
             msg = str(e)
             if msg.startswith(str(cloud_path)):  # the loader names the file already
                 msg = msg[len(str(cloud_path)) :].lstrip(": ")
             raise CliError(f"{cloud_path} ({where}): {msg}") from None
     try:
-        cal = bc.calibrate_board(views, clouds, objp, k, dist, min_spread_deg=args.min_spread_deg,
-                                 min_points=args.min_board_points)  # fmt: skip
+        cal = bc.calibrate_board(
+            views, clouds, objp, k, dist, min_spread_deg=args.min_spread_deg, min_points=args.min_board_points
+        )
     except bc.BoardPoseError as e:
         raise CliError(f"{pairs[e.pose][1]} (pose {e.pose + 1} of {args.pairs}): {e}") from None
     except GeometryError as e:
         raise CliError(f"{args.pairs}: {e}") from None
     xyz, rpy = camera_extrinsic(cal.rotation, cal.translation, lidar_r, lidar_t)
-    poses = [{
-        "pose": i, "image": str(img_path), "cloud": str(cloud_path), "board_points": pr.points,
-        "cloud_points": cb.total, "lidar_plane_rms_mm": 1000 * cb.rms_m, "pnp_rms_px": v.rms_px,
-        "plane_rms_mm": 1000 * pr.plane_rms_m, "plane_offset_mm": 1000 * pr.offset_m, "plane_angle_deg": pr.angle_deg,
-        "corner_rms_px": pr.corner_rms_px, "corner_max_px": pr.corner_max_px,
-        "board_distance_m": v.plane.distance,
-    } for i, ((img_path, cloud_path), v, cb, pr) in enumerate(zip(pairs, views, clouds, cal.poses, strict=True),
-                                                              start=1)]  # fmt: skip
+    poses = [
+        {
+            "pose": i,
+            "image": str(img_path),
+            "cloud": str(cloud_path),
+            "board_points": pr.points,
+            "cloud_points": cb.total,
+            "lidar_plane_rms_mm": 1000 * cb.rms_m,
+            "pnp_rms_px": v.rms_px,
+            "plane_rms_mm": 1000 * pr.plane_rms_m,
+            "plane_offset_mm": 1000 * pr.offset_m,
+            "plane_angle_deg": pr.angle_deg,
+            "corner_rms_px": pr.corner_rms_px,
+            "corner_max_px": pr.corner_max_px,
+            "board_distance_m": v.plane.distance,
+        }
+        for i, ((img_path, cloud_path), v, cb, pr) in enumerate(
+            zip(pairs, views, clouds, cal.poses, strict=True), start=1
+        )
+    ]
     return {
-        "xyz_m": xyz, "rpy_deg": rpy, "poses": poses, "plane_rms_mm": 1000 * cal.plane_rms_m,
-        "corner_rms_px": cal.corner_rms_px, "corner_max_px": max(pr.corner_max_px for pr in cal.poses),
-        "normal_spread_deg": list(cal.spread_deg), "iterations": cal.iterations,
+        "xyz_m": xyz,
+        "rpy_deg": rpy,
+        "poses": poses,
+        "plane_rms_mm": 1000 * cal.plane_rms_m,
+        "corner_rms_px": cal.corner_rms_px,
+        "corner_max_px": max(pr.corner_max_px for pr in cal.poses),
+        "normal_spread_deg": list(cal.spread_deg),
+        "iterations": cal.iterations,
         "lidar_to_optical": {"R": cal.rotation.tolist(), "t_m": cal.translation.tolist()},
         "toml": _extrinsic_toml(cam_name, xyz, rpy),
         "ok": cal.corner_rms_px <= args.max_error_px,
-    }  # fmt: skip
+    }
 
 
 def _lidar_ground(cfg: Config, args: argparse.Namespace) -> dict[str, object]:
@@ -325,12 +353,15 @@ def _lidar_ground(cfg: Config, args: argparse.Namespace) -> dict[str, object]:
     rpy = (est.roll_deg, est.pitch_deg, ex.rpy_deg[2])
     _ = rpy_matrix  # the convention of the printed angles: R = Rz(yaw) Ry(pitch) Rx(roll)
     return {
-        "height_m": est.height_m, "pitch_deg": est.pitch_deg, "roll_deg": est.roll_deg, "sigma_m": est.sigma_m,
-        "sweeps": est.sweeps, "config": {"height_m": ex.xyz_m[2], "pitch_deg": ex.rpy_deg[1],
-                                         "roll_deg": ex.rpy_deg[0]},
+        "height_m": est.height_m,
+        "pitch_deg": est.pitch_deg,
+        "roll_deg": est.roll_deg,
+        "sigma_m": est.sigma_m,
+        "sweeps": est.sweeps,
+        "config": {"height_m": ex.xyz_m[2], "pitch_deg": ex.rpy_deg[1], "roll_deg": ex.rpy_deg[0]},
         "toml": f"[lidar.{name}]\nextrinsic = {{ xyz_m = {_fmt(xyz)}, rpy_deg = {_fmt(rpy, 3)} }}",
         "ok": True,
-    }  # fmt: skip
+    }
 
 
 def _camera(args: argparse.Namespace) -> dict[str, object]:
@@ -351,8 +382,9 @@ def _camera(args: argparse.Namespace) -> dict[str, object]:
         ok, corners = cv2.findChessboardCorners(img, (cols, rows))
         if not ok:
             continue
-        corners = cv2.cornerSubPix(img, corners, (11, 11), (-1, -1),
-                                   (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3))  # fmt: skip
+        corners = cv2.cornerSubPix(
+            img, corners, (11, 11), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+        )
         obj_pts.append(objp)
         img_pts.append(corners)
         used.append(f)
@@ -361,12 +393,22 @@ def _camera(args: argparse.Namespace) -> dict[str, object]:
     rms, k, dist, _r, _t = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
     d = [float(v) for v in np.asarray(dist).reshape(-1)[:5]]
     return {
-        "rms_px": float(rms), "images_used": len(used), "images": len(files), "width": size[0], "height": size[1],
-        "fx": float(k[0, 0]), "fy": float(k[1, 1]), "cx": float(k[0, 2]), "cy": float(k[1, 2]), "dist": d,
-        "toml": (f"intrinsics = {{ fx = {k[0, 0]:.2f}, fy = {k[1, 1]:.2f}, cx = {k[0, 2]:.2f}, cy = {k[1, 2]:.2f}, "
-                 f"dist = {_fmt(d, 6)} }}"),
+        "rms_px": float(rms),
+        "images_used": len(used),
+        "images": len(files),
+        "width": size[0],
+        "height": size[1],
+        "fx": float(k[0, 0]),
+        "fy": float(k[1, 1]),
+        "cx": float(k[0, 2]),
+        "cy": float(k[1, 2]),
+        "dist": d,
+        "toml": (
+            f"intrinsics = {{ fx = {k[0, 0]:.2f}, fy = {k[1, 1]:.2f}, cx = {k[0, 2]:.2f}, cy = {k[1, 2]:.2f}, "
+            f"dist = {_fmt(d, 6)} }}"
+        ),
         "ok": True,
-    }  # fmt: skip
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -383,12 +425,16 @@ def run(args: argparse.Namespace) -> int:
     else:
         for k, v in res.items():
             if k == "poses" and isinstance(v, list):
-                print("poses: pose  board_pts  plane_rms_mm  offset_mm  angle_deg  corner_rms_px  corner_max_px  "
-                      "pnp_rms_px  image")  # fmt: skip
+                print(
+                    "poses: pose  board_pts  plane_rms_mm  offset_mm  angle_deg  corner_rms_px  corner_max_px  "
+                    "pnp_rms_px  image"
+                )
                 for q in v:
-                    print(f"       {q['pose']:4d}  {q['board_points']:9d}  {q['plane_rms_mm']:12.1f}  "
-                          f"{q['plane_offset_mm']:9.1f}  {q['plane_angle_deg']:9.2f}  {q['corner_rms_px']:13.2f}  "
-                          f"{q['corner_max_px']:13.2f}  {q['pnp_rms_px']:10.2f}  {q['image']}")  # fmt: skip
+                    print(
+                        f"       {q['pose']:4d}  {q['board_points']:9d}  {q['plane_rms_mm']:12.1f}  "
+                        f"{q['plane_offset_mm']:9.1f}  {q['plane_angle_deg']:9.2f}  {q['corner_rms_px']:13.2f}  "
+                        f"{q['corner_max_px']:13.2f}  {q['pnp_rms_px']:10.2f}  {q['image']}"
+                    )
             elif k not in ("toml", "lidar_to_optical"):
                 print(f"{k}: {v}")
         print("\n" + str(res["toml"]))

@@ -29,13 +29,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speeds", default="30,40,50", help="comma list of speeds, mph")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--potholes", type=int, default=12, help="potholes per random drive")
-    parser.add_argument("--pipeline", choices=("fusion", "mono", "both"), default=None,
-                        help="score one pipeline (default: all three from one play per drive)")
+    parser.add_argument(
+        "--pipeline",
+        choices=("fusion", "mono", "both"),
+        default=None,
+        help="score one pipeline (default: all three from one play per drive)",
+    )
     parser.add_argument("--rate", type=float, default=1.0, help="sim play rate")
     parser.add_argument("--work", default=None, help="folder for rendered drives (cached by their inputs)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--plots", default=None, metavar="DIR",
-                        help="also write the plots (PNG) into DIR (needs matplotlib: the extra 'plots')")
+    parser.add_argument(
+        "--plots",
+        default=None,
+        metavar="DIR",
+        help="also write the plots (PNG) into DIR (needs matplotlib: the extra 'plots')",
+    )
 
 
 def _print(obj: dict[str, Any], as_json: bool) -> None:

@@ -66,9 +66,16 @@ def cached_steps(drive: SimDrive, cache: str | None) -> Iterator[SimStep]:
     yield from steps
 
 
-def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, config: str | None = None,
-              drop_packets: float = 0.0, speed_dropout: tuple[float, float] | None = None,
-              cache: str | None = None) -> dict[str, Any]:  # fmt: skip
+def run_drive(
+    seed: int,
+    speed: float,
+    potholes: int,
+    length_m: float | None,
+    config: str | None = None,
+    drop_packets: float = 0.0,
+    speed_dropout: tuple[float, float] | None = None,
+    cache: str | None = None,
+) -> dict[str, Any]:
     """One drive through the pipeline; returns the truth, the found list and timings."""
     cfg = load_config(config or str(SIM_VEHICLE))
     sc = random_scenario(potholes, seed, speed, length_m=length_m)
@@ -98,8 +105,16 @@ def run_drive(seed: int, speed: float, potholes: int, length_m: float | None, co
     wall = time.perf_counter() - t0
     found = placed_by_truth(sc, finals, "fusion", drive.start_ns / 1e9, drive.pose)
     tr = truth.build(drive.surface)
-    return {"seed": seed, "speed_mph": speed, "truth": tr, "found": found, "provisional": provisional,
-            "sweep_s": times, "wall_s": wall, "counters": pipe.counters.__dict__}  # fmt: skip
+    return {
+        "seed": seed,
+        "speed_mph": speed,
+        "truth": tr,
+        "found": found,
+        "provisional": provisional,
+        "sweep_s": times,
+        "wall_s": wall,
+        "counters": pipe.counters.__dict__,
+    }
 
 
 def drop_scan_packets(scan: Any, fraction: float, rng: np.random.Generator) -> Any:
@@ -114,10 +129,14 @@ def drop_scan_packets(scan: Any, fraction: float, rng: np.random.Generator) -> A
     lost = rng.random(blk.max() + 1 if blk.size else 1) < fraction
     keep = ~lost[blk]
     return msgspec.structs.replace(
-        scan, xyz=Array.from_numpy(xyz[keep]), t_offset_s=Array.from_numpy(scan.t_offset_s.to_numpy()[keep]),
+        scan,
+        xyz=Array.from_numpy(xyz[keep]),
+        t_offset_s=Array.from_numpy(scan.t_offset_s.to_numpy()[keep]),
         ring=Array.from_numpy(scan.ring.to_numpy()[keep]),
         intensity=Array.from_numpy(scan.intensity.to_numpy()[keep]),
-        return_type=Array.from_numpy(scan.return_type.to_numpy()[keep]), gaps=int(lost.sum()))  # fmt: skip
+        return_type=Array.from_numpy(scan.return_type.to_numpy()[keep]),
+        gaps=int(lost.sum()),
+    )
 
 
 def goal_subset(tr: dict[str, Any]) -> dict[str, Any]:
@@ -180,8 +199,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
     speeds = [float(s) for s in args.speeds.split(",") if s]
     dropout = tuple(float(v) for v in args.speed_dropout.split(":")) if args.speed_dropout else None
-    jobs = [(args.seed * 1000 + i, sp, args.potholes, args.length_m, args.config, args.drop_packets, dropout,
-             args.cache) for sp in speeds for i in range(args.drives)]  # fmt: skip
+    jobs = [
+        (args.seed * 1000 + i, sp, args.potholes, args.length_m, args.config, args.drop_packets, dropout, args.cache)
+        for sp in speeds
+        for i in range(args.drives)
+    ]
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as ex:
             results = list(ex.map(_job, jobs))
@@ -216,19 +238,43 @@ def _num(v: Any, f: str = ".1f") -> str:
 
 
 def render_table(table: dict[str, Any]) -> str:
-    head = ("speed", "truth", "found", "recall % [CI]", "precision % [CI]", "FP", "dup", "goal recall % [CI]",
-            "depth err mm / %", "area err %", "vol err %", "FHWA agree %", "sweep ms med/p95")  # fmt: skip
+    head = (
+        "speed",
+        "truth",
+        "found",
+        "recall % [CI]",
+        "precision % [CI]",
+        "FP",
+        "dup",
+        "goal recall % [CI]",
+        "depth err mm / %",
+        "area err %",
+        "vol err %",
+        "FHWA agree %",
+        "sweep ms med/p95",
+    )
     rows = [" | ".join(head), " | ".join("---" for _ in head)]
     for sp, f in table.items():
         a, g = f["all"], f["goal"]
-        rows.append(" | ".join([
-            sp, str(a["truth"]), str(a["found"]), f"{_pct(a['recall'])} {_ci(a['recall_ci'])}",
-            f"{_pct(a['precision'])} {_ci(a['precision_ci'])}", str(a["false_positives"]), str(a["duplicates"]),
-            f"{_pct(g.get('recall'))} {_ci(g.get('recall_ci'))} (n={g.get('truth')})",
-            f"{_num(g.get('depth_err_mm_mean'))} / {_num(g.get('depth_err_pct_mean'))}",
-            _num(g.get("area_err_pct_mean")), _num(g.get("volume_err_pct_mean")),
-            _pct(g.get("severity_fhwa_agreement")), f"{_num(f['sweep_ms_median'])} / {_num(f['sweep_ms_p95'])}",
-        ]))  # fmt: skip
+        rows.append(
+            " | ".join(
+                [
+                    sp,
+                    str(a["truth"]),
+                    str(a["found"]),
+                    f"{_pct(a['recall'])} {_ci(a['recall_ci'])}",
+                    f"{_pct(a['precision'])} {_ci(a['precision_ci'])}",
+                    str(a["false_positives"]),
+                    str(a["duplicates"]),
+                    f"{_pct(g.get('recall'))} {_ci(g.get('recall_ci'))} (n={g.get('truth')})",
+                    f"{_num(g.get('depth_err_mm_mean'))} / {_num(g.get('depth_err_pct_mean'))}",
+                    _num(g.get("area_err_pct_mean")),
+                    _num(g.get("volume_err_pct_mean")),
+                    _pct(g.get("severity_fhwa_agreement")),
+                    f"{_num(f['sweep_ms_median'])} / {_num(f['sweep_ms_p95'])}",
+                ]
+            )
+        )
     return "\n".join(rows)
 
 

@@ -59,8 +59,9 @@ def spearman_ci(x: list[float], y: list[float]) -> tuple[float | None, list[floa
     return r, [math.tanh(z - h), math.tanh(z + h)]
 
 
-def run_drive(mph: float, n: int, seed: int, span_m: tuple[float, float], stride: int, cache: Path,
-              cfg_path: Path | None) -> dict[str, Any]:  # fmt: skip
+def run_drive(
+    mph: float, n: int, seed: int, span_m: tuple[float, float], stride: int, cache: Path, cfg_path: Path | None
+) -> dict[str, Any]:
     cfg = load_config(cfg_path or shipped_config_path())
     cam_cfg = cfg.camera[cfg.mono.camera]
     sc = random_scenario(n, seed, mph)
@@ -121,14 +122,32 @@ def run_drive(mph: float, n: int, seed: int, span_m: tuple[float, float], stride
             ex = pose.x[0] + c * np.append(ol[:, 0], px) - s_ * np.append(ol[:, 1], py)
             ny = pose.y[0] + s_ * np.append(ol[:, 0], px) + c * np.append(ol[:, 1], py)
             lat, lon = anchor.to_latlon(ex, ny)
-            found.append({"lat": float(lat[-1]), "lon": float(lon[-1]), "depth_max_m": ob.depth_max_m,
-                          "area_m2": ob.area_m2, "volume_m3": ob.volume_m3, "severity_fhwa": ob.severity_fhwa,
-                          "outline": [[float(a), float(b)] for a, b in zip(lat[:-1], lon[:-1], strict=True)]
-                          if ol.shape[0] >= 3 else None, "score": ob.score})  # fmt: skip
+            found.append(
+                {
+                    "lat": float(lat[-1]),
+                    "lon": float(lon[-1]),
+                    "depth_max_m": ob.depth_max_m,
+                    "area_m2": ob.area_m2,
+                    "volume_m3": ob.volume_m3,
+                    "severity_fhwa": ob.severity_fhwa,
+                    "outline": [[float(a), float(b)] for a, b in zip(lat[:-1], lon[:-1], strict=True)]
+                    if ol.shape[0] >= 3
+                    else None,
+                    "score": ob.score,
+                }
+            )
     found = [f if f["outline"] is not None else {k: v for k, v in f.items() if k != "outline"} for f in found]
     matched = match(tr, found)
-    return {"truth": tr, "found": found, "result": matched, "rendered": rendered, "render_s": t_render,
-            "pipeline_s": t_pipe, "frames": n_proc, "anchor": anchor}  # fmt: skip
+    return {
+        "truth": tr,
+        "found": found,
+        "result": matched,
+        "rendered": rendered,
+        "render_s": t_render,
+        "pipeline_s": t_pipe,
+        "frames": n_proc,
+        "anchor": anchor,
+    }
 
 
 def score_pairs(drive: dict[str, Any]) -> list[tuple[float, float]]:
@@ -161,34 +180,61 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     speeds = [float(x) for x in args.speeds.split(",")]
     per_drive = max(1, math.ceil(args.potholes / args.drives))
-    report: dict[str, Any] = {"speeds_mph": speeds, "potholes_per_speed": per_drive * args.drives,
-                              "span_m": [args.from_m, args.to_m], "stride": args.stride,
-                              "per_speed": {}}  # fmt: skip
+    report: dict[str, Any] = {
+        "speeds_mph": speeds,
+        "potholes_per_speed": per_drive * args.drives,
+        "span_m": [args.from_m, args.to_m],
+        "stride": args.stride,
+        "per_speed": {},
+    }
     for mph in speeds:
-        drives = [run_drive(mph, per_drive, args.seed + 1000 * d, (args.from_m, args.to_m), args.stride,
-                            Path(args.cache), Path(args.config) if args.config else None)
-                  for d in range(args.drives)]  # fmt: skip
+        drives = [
+            run_drive(
+                mph,
+                per_drive,
+                args.seed + 1000 * d,
+                (args.from_m, args.to_m),
+                args.stride,
+                Path(args.cache),
+                Path(args.config) if args.config else None,
+            )
+            for d in range(args.drives)
+        ]
         fig = summarise([d["result"] for d in drives])
         sp = [x for d in drives for x in score_pairs(d)]
         rho, rho_ci = spearman_ci([a for a, _ in sp], [b for _, b in sp])
         errs = [abs(p.depth_err_m) * 1000 for d in drives for p in d["result"].pairs if p.depth_err_m is not None]
-        target_ids = {(i, p["id"]) for i, d in enumerate(drives) for p in d["truth"]["potholes"]
-                      if p["depth_max_m"] >= 0.025 and p["width_m"] >= 0.15}  # fmt: skip
+        target_ids = {
+            (i, p["id"])
+            for i, d in enumerate(drives)
+            for p in d["truth"]["potholes"]
+            if p["depth_max_m"] >= 0.025 and p["width_m"] >= 0.15
+        }
         target_hit = sum(1 for i, d in enumerate(drives) for p in d["result"].pairs if (i, p.truth_id) in target_ids)
-        fig.update({
-            "spearman_score_vs_depth": rho, "spearman_ci": rho_ci,
-            "depth_err_mm_median": float(np.median(errs)) if errs else None,
-            "target_truth": len(target_ids), "target_matched": target_hit,
-            "target_recall": target_hit / len(target_ids) if target_ids else None,
-            "target_recall_ci": wilson(target_hit, len(target_ids)),
-            "frames_rendered": sum(d["rendered"] for d in drives), "render_s": sum(d["render_s"] for d in drives),
-            "frames_processed": sum(d["frames"] for d in drives),
-            "pipeline_ms_per_frame": 1000 * sum(d["pipeline_s"] for d in drives)
-            / max(1, sum(d["frames"] for d in drives)),
-        })  # fmt: skip
+        fig.update(
+            {
+                "spearman_score_vs_depth": rho,
+                "spearman_ci": rho_ci,
+                "depth_err_mm_median": float(np.median(errs)) if errs else None,
+                "target_truth": len(target_ids),
+                "target_matched": target_hit,
+                "target_recall": target_hit / len(target_ids) if target_ids else None,
+                "target_recall_ci": wilson(target_hit, len(target_ids)),
+                "frames_rendered": sum(d["rendered"] for d in drives),
+                "render_s": sum(d["render_s"] for d in drives),
+                "frames_processed": sum(d["frames"] for d in drives),
+                "pipeline_ms_per_frame": 1000
+                * sum(d["pipeline_s"] for d in drives)
+                / max(1, sum(d["frames"] for d in drives)),
+            }
+        )
         report["per_speed"][f"{mph:g}"] = fig
-        print(f"{mph:g} mph: recall {fig['recall']} precision {fig['precision']} depth err {fig['depth_err_mm_mean']} "
-              f"spearman {rho}", file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"{mph:g} mph: recall {fig['recall']} precision {fig['precision']} depth err {fig['depth_err_mm_mean']} "
+            f"spearman {rho}",
+            file=sys.stderr,
+            flush=True,
+        )
     print(json.dumps(report, indent=1, default=str))
     return 0
 

@@ -79,9 +79,18 @@ class SimDrive:
         for k, t in enumerate(ts):
             v = round(float(pose.speed[k]) * KMH, 2) / KMH
             w = math.radians(round(math.degrees(float(pose.yaw_rate[k])) * 4) / 4)
-            out.append(VehicleSpeed(stamp_ns=self.start_ns + round(t * 1e9), recv_mono_ns=0, seq=seq0 + k,
-                                    source="sim-can", clock="host", speed_mps=v, yaw_rate_rps=w,
-                                    signal="SPEED"))  # fmt: skip
+            out.append(
+                VehicleSpeed(
+                    stamp_ns=self.start_ns + round(t * 1e9),
+                    recv_mono_ns=0,
+                    seq=seq0 + k,
+                    source="sim-can",
+                    clock="host",
+                    speed_mps=v,
+                    yaw_rate_rps=w,
+                    signal="SPEED",
+                )
+            )
         return out
 
     def _fixes(self, t0: float, t1: float) -> list[GnssFix]:
@@ -94,10 +103,25 @@ class SimDrive:
         for k, i in enumerate(sel):
             course = (90.0 - math.degrees(float(pose.yaw[k]))) % 360.0
             stamp = self.start_ns + round(float(tt[i]) * 1e9)
-            out.append(GnssFix(stamp_ns=stamp, recv_mono_ns=0, seq=int(i), source="sim-gps", clock="gnss",
-                               utc_ns=stamp, valid=True, mode=3, quality="gps", lat_deg=float(self.gnss_track[i, 1]),
-                               lon_deg=float(self.gnss_track[i, 2]), speed_mps=float(pose.speed[k]),
-                               course_deg=course, hdop=0.8, satellites=12))  # fmt: skip
+            out.append(
+                GnssFix(
+                    stamp_ns=stamp,
+                    recv_mono_ns=0,
+                    seq=int(i),
+                    source="sim-gps",
+                    clock="gnss",
+                    utc_ns=stamp,
+                    valid=True,
+                    mode=3,
+                    quality="gps",
+                    lat_deg=float(self.gnss_track[i, 1]),
+                    lon_deg=float(self.gnss_track[i, 2]),
+                    speed_mps=float(pose.speed[k]),
+                    course_deg=course,
+                    hdop=0.8,
+                    satellites=12,
+                )
+            )
         return out
 
     def steps(self, max_sweeps: int | None = None) -> Iterator[SimStep]:
@@ -105,8 +129,9 @@ class SimDrive:
         m = self.sim.model
         per_rot = round(1e6 / ROTATION_HZ / m.sequence_us)
         per_rot -= per_rot % self.sim.per_packet
-        asm = ScanAssembler(m.name, self.lidar_cfg.cut_angle_deg, self.lidar_cfg.min_range_m,
-                            self.lidar_cfg.max_range_m)  # fmt: skip
+        asm = ScanAssembler(
+            m.name, self.lidar_cfg.cut_angle_deg, self.lidar_cfg.min_range_m, self.lidar_cfg.max_range_m
+        )
         from drivers.velodyne_models import PRODUCT_BYTE
 
         product = PRODUCT_BYTE[m.name]
@@ -131,11 +156,20 @@ class SimDrive:
                 speed_seq += len(speeds)
                 fixes = self._fixes(t_prev, t_end)
                 t_prev = t_end
-                msg = LidarScan(stamp_ns=self.start_ns + round(t_scan * 1e9), recv_mono_ns=0, seq=seq,
-                                source="sim-velodyne", clock="pps", model=m.name, return_mode="strongest",
-                                xyz=Array.from_numpy(scan.xyz), t_offset_s=Array.from_numpy(scan.t_offset_s),
-                                ring=Array.from_numpy(scan.ring), intensity=Array.from_numpy(scan.intensity),
-                                return_type=Array.from_numpy(scan.return_type))  # fmt: skip
+                msg = LidarScan(
+                    stamp_ns=self.start_ns + round(t_scan * 1e9),
+                    recv_mono_ns=0,
+                    seq=seq,
+                    source="sim-velodyne",
+                    clock="pps",
+                    model=m.name,
+                    return_mode="strongest",
+                    xyz=Array.from_numpy(scan.xyz),
+                    t_offset_s=Array.from_numpy(scan.t_offset_s),
+                    ring=Array.from_numpy(scan.ring),
+                    intensity=Array.from_numpy(scan.intensity),
+                    return_type=Array.from_numpy(scan.return_type),
+                )
                 seq += 1
                 yield SimStep(msg, speeds, fixes, t_scan)
                 if max_sweeps is not None and seq >= max_sweeps:

@@ -32,8 +32,15 @@ from tools.sim.vehicle import rpy_matrix
 class CameraFeed:
     """The drive's camera frames (stamps: start_ns + k / fps, like the drive's other sensors)."""
 
-    def __init__(self, drive: SimDrive, camera: str | None = None, *, every: int = 3,
-                 keep: Callable[[float], bool] | None = None, cache: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        drive: SimDrive,
+        camera: str | None = None,
+        *,
+        every: int = 3,
+        keep: Callable[[float], bool] | None = None,
+        cache: bool = True,
+    ) -> None:
         name = camera or drive.cfg.fusion.camera
         if name not in drive.cfg.camera:
             raise ValueError(f"camera {name!r}: the config has no [camera.{name}] section")
@@ -71,9 +78,18 @@ class CameraFeed:
             return self._cache[k]
         img = self.sim.render(k)
         h, w = img.shape[:2]
-        msg = CameraFrame(stamp_ns=self.stamp_ns(k), recv_mono_ns=0, seq=k, source=f"sim-camera-{self.name}",
-                           clock="pps", width=w, height=h, encoding="bgr8", image=Array.from_numpy(img),
-                           frame_index=k)  # fmt: skip
+        msg = CameraFrame(
+            stamp_ns=self.stamp_ns(k),
+            recv_mono_ns=0,
+            seq=k,
+            source=f"sim-camera-{self.name}",
+            clock="pps",
+            width=w,
+            height=h,
+            encoding="bgr8",
+            image=Array.from_numpy(img),
+            frame_index=k,
+        )
         if self._cache is not None:
             self._cache[k] = msg
         return msg
@@ -82,8 +98,9 @@ class CameraFeed:
         """The frame index of a stamp this feed gave."""
         return round((stamp_ns - self.drive.start_ns) / 1e9 * self.cam_cfg.fps)
 
-    def interleave(self, steps: Iterable[SimStep], stop_s: float | None = None
-                   ) -> Iterator[tuple[SimStep, list[CameraFrame]]]:  # fmt: skip
+    def interleave(
+        self, steps: Iterable[SimStep], stop_s: float | None = None
+    ) -> Iterator[tuple[SimStep, list[CameraFrame]]]:
         """Each sweep with the frames taken since the previous sweep's newest point, up to its own (none at or
         after the drive time stop_s)."""
         todo = self.wanted(stop_s)

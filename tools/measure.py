@@ -26,11 +26,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--up", default="0,0,1", help="the up direction in the file's frame, as x,y,z (default +z)")
     parser.add_argument("--grid-m", type=int, default=None, help="grid rows M (default: median cell holds >= 3 points)")
     parser.add_argument(
-        "--road-z", type=float, default=None,
+        "--road-z",
+        type=float,
+        default=None,
         help="the road is the plane z = ROAD_Z (file units, normal = --up): no PCA or RANSAC, e.g. a scanned cast",
     )
-    parser.add_argument("--invert", action="store_true",
-                        help="negate heights along --up first (a cast of a pothole is its inverse)")
+    parser.add_argument(
+        "--invert", action="store_true", help="negate heights along --up first (a cast of a pothole is its inverse)"
+    )
 
 
 def _parse_up(text: str) -> np.ndarray:
@@ -78,16 +81,22 @@ def run(args: argparse.Namespace) -> int:
         json.dump(out, sys.stdout, indent=1)
         sys.stdout.write("\n")
         return 0
-    print(f"# {args.cloud}: {pts.shape[0]} points, grid {res.depth.shape[0]} x {res.depth.shape[1]}, "
-          f"step {res.step_m * 1000:.2f} mm, road noise {res.sigma_cell_m * 1000:.2f} mm/cell, "
-          f"threshold {res.threshold_m * 1000:.2f} mm")
+    print(
+        f"# {args.cloud}: {pts.shape[0]} points, grid {res.depth.shape[0]} x {res.depth.shape[1]}, "
+        f"step {res.step_m * 1000:.2f} mm, road noise {res.sigma_cell_m * 1000:.2f} mm/cell, "
+        f"threshold {res.threshold_m * 1000:.2f} mm"
+    )
     if not res.potholes:
         print(f"# {res.reason}")
         return 0
-    print(f"{'#':>2} {'depth_max_mm':>12} {'depth_mean_mm':>13} {'area_m2':>10} {'volume_l':>9} {'hull_l':>8} "
-          f"{'length_m':>8} {'width_m':>7} {'fhwa':>8} {'astm':>4}")
+    print(
+        f"{'#':>2} {'depth_max_mm':>12} {'depth_mean_mm':>13} {'area_m2':>10} {'volume_l':>9} {'hull_l':>8} "
+        f"{'length_m':>8} {'width_m':>7} {'fhwa':>8} {'astm':>4}"
+    )
     for k, p in enumerate(res.potholes, 1):
-        print(f"{k:>2} {p.depth_max_m * 1000:12.1f} {p.depth_mean_m * 1000:13.1f} {p.area_m2:10.5f} "
-              f"{p.volume_m3 * 1000:9.4f} {p.volume_hull_m3 * 1000:8.4f} {p.length_m:8.3f} {p.width_m:7.3f} "
-              f"{p.severity_fhwa or '-':>8} {p.severity_astm or '-':>4}")
+        print(
+            f"{k:>2} {p.depth_max_m * 1000:12.1f} {p.depth_mean_m * 1000:13.1f} {p.area_m2:10.5f} "
+            f"{p.volume_m3 * 1000:9.4f} {p.volume_hull_m3 * 1000:8.4f} {p.length_m:8.3f} {p.width_m:7.3f} "
+            f"{p.severity_fhwa or '-':>8} {p.severity_astm or '-':>4}"
+        )
     return 0

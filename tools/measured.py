@@ -44,8 +44,9 @@ class InputError(ValueError):
 def git_commit(root: Path = ROOT) -> str | None:
     """The short hash of HEAD, or None outside a git checkout."""
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                             timeout=10, check=False)  # fmt: skip
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=False
+        )
     except (OSError, subprocess.TimeoutExpired):
         return None
     if out.returncode != 0:
@@ -56,9 +57,14 @@ def git_commit(root: Path = ROOT) -> str | None:
 def git_dirty(root: Path = ROOT) -> bool:
     """Whether tracked files other than the README and the plots differ from HEAD."""
     try:
-        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!README.md",
-                              ":!docs/measured"], cwd=root, capture_output=True, text=True, timeout=10,
-                             check=False)  # fmt: skip
+        out = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!README.md", ":!docs/measured"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
     except (OSError, subprocess.TimeoutExpired):
         return False
     return out.returncode == 0 and bool(out.stdout.strip())
@@ -113,7 +119,9 @@ def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str
     if fig is None:
         return [label, speed, "not run (service absent or nothing found)", *["–"] * 12]
     return [
-        label, speed, str(fig.get("truth", "–")),
+        label,
+        speed,
+        str(fig.get("truth", "–")),
         _frac_ci(fig.get("recall"), fig.get("recall_ci")),
         _frac_ci(fig.get("precision"), fig.get("precision_ci")),
         f"{_num(fig.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
@@ -127,13 +135,27 @@ def _figures_row(label: str, speed: str, fig: dict[str, Any] | None) -> list[str
         str(fig.get("duplicates", "–")),
         str(fig.get("false_positives", "–")),
         _rho_ci(fig.get("score_depth_spearman"), fig.get("score_depth_spearman_ci")),
-    ]  # fmt: skip
+    ]
 
 
 def accuracy_table(ev: dict[str, Any]) -> list[str]:
-    header = ["pipeline", "mph", "potholes", "recall (95 % CI)", "precision (95 % CI)", "depth error", "volume error",
-              "area error", "IoU", "shape IoU", "FHWA agreement", "position error", "duplicates",
-              "false positives", "score-depth Spearman"]  # fmt: skip
+    header = [
+        "pipeline",
+        "mph",
+        "potholes",
+        "recall (95 % CI)",
+        "precision (95 % CI)",
+        "depth error",
+        "volume error",
+        "area error",
+        "IoU",
+        "shape IoU",
+        "FHWA agreement",
+        "position error",
+        "duplicates",
+        "false positives",
+        "score-depth Spearman",
+    ]
     rows: list[list[str]] = []
     by_speed = ev.get("by_speed") or {}
     for p, fig in _ordered(ev.get("pipelines") or {}):
@@ -147,22 +169,25 @@ def accuracy_table(ev: dict[str, Any]) -> list[str]:
 
 
 def size_table(ev: dict[str, Any]) -> list[str]:
-    header = ["pipeline", "size class", "potholes", "recall (95 % CI)", "depth error", "volume error",
-              "FHWA agreement"]  # fmt: skip
+    header = ["pipeline", "size class", "potholes", "recall (95 % CI)", "depth error", "volume error", "FHWA agreement"]
     rows: list[list[str]] = []
     for p, classes in _ordered(ev.get("by_size") or {}):
         for name in SIZE_ORDER:
             c = classes.get(name)
             if not c:
                 continue
-            rows.append([
-                pipeline_name(ev, p), name, str(c.get("truth", "–")),
-                _frac_ci(c.get("recall"), c.get("recall_ci")),
-                f"{_num(c.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
-                f"{_num(c.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
-                _num(c.get("volume_err_pct_mean"), "{:.1f}", " %"),
-                _pct_of(c.get("severity_fhwa_agreement")),
-            ])  # fmt: skip
+            rows.append(
+                [
+                    pipeline_name(ev, p),
+                    name,
+                    str(c.get("truth", "–")),
+                    _frac_ci(c.get("recall"), c.get("recall_ci")),
+                    f"{_num(c.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
+                    f"{_num(c.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
+                    _num(c.get("volume_err_pct_mean"), "{:.1f}", " %"),
+                    _pct_of(c.get("severity_fhwa_agreement")),
+                ]
+            )
     return _table(header, rows)
 
 
@@ -172,37 +197,61 @@ def placed_table(ev: dict[str, Any]) -> list[str]:
     placed = ev.get("placed_by_truth") or {}
     if not placed:
         return []
-    header = ["pipeline", "placed by", "recall (95 % CI)", "precision (95 % CI)", "false positives",
-              "position error", "shape IoU"]  # fmt: skip
+    header = [
+        "pipeline",
+        "placed by",
+        "recall (95 % CI)",
+        "precision (95 % CI)",
+        "false positives",
+        "position error",
+        "shape IoU",
+    ]
     rows: list[list[str]] = []
     for p, fig in _ordered(placed):
         for by, f in (("the true pose", fig), ("GNSS, through the tracker", _fig(ev, p))):
-            rows.append([
-                pipeline_name(ev, p), by, _frac_ci(f.get("recall"), f.get("recall_ci")),
-                _frac_ci(f.get("precision"), f.get("precision_ci")), str(f.get("false_positives", "–")),
-                _num(f.get("position_err_m_mean"), "{:.2f}", " m"), _num(f.get("shape_iou_mean")),
-            ])  # fmt: skip
+            rows.append(
+                [
+                    pipeline_name(ev, p),
+                    by,
+                    _frac_ci(f.get("recall"), f.get("recall_ci")),
+                    _frac_ci(f.get("precision"), f.get("precision_ci")),
+                    str(f.get("false_positives", "–")),
+                    _num(f.get("position_err_m_mean"), "{:.2f}", " m"),
+                    _num(f.get("shape_iou_mean")),
+                ]
+            )
     return _table(header, rows)
 
 
 def goal_table(ev: dict[str, Any]) -> list[str]:
     """The brief's goal class scored against the brief's goals (`by_goal_class` of the eval), dry and
     water-filled apart."""
-    header = ["pipeline", "potholes", "recall (95 % CI)", "depth error", "depth within 5 mm or 10 %",
-              "volume error", "FHWA agreement (95 % CI)"]  # fmt: skip
+    header = [
+        "pipeline",
+        "potholes",
+        "recall (95 % CI)",
+        "depth error",
+        "depth within 5 mm or 10 %",
+        "volume error",
+        "FHWA agreement (95 % CI)",
+    ]
     rows: list[list[str]] = []
     for p, groups in _ordered(ev.get("by_goal_class") or {}):
         for name, g in groups.items():
             if not g or not g.get("truth"):
                 continue
-            rows.append([
-                f"{pipeline_name(ev, p)}: {name}", str(g["truth"]), _frac_ci(g.get("recall"), g.get("recall_ci")),
-                f"{_num(g.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
-                f"{_num(g.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
-                _pct_of(g.get("depth_within_goal")),
-                _num(g.get("volume_err_pct_mean"), "{:.1f}", " %"),
-                _frac_ci(g.get("severity_fhwa_agreement"), g.get("severity_fhwa_agreement_ci")),
-            ])  # fmt: skip
+            rows.append(
+                [
+                    f"{pipeline_name(ev, p)}: {name}",
+                    str(g["truth"]),
+                    _frac_ci(g.get("recall"), g.get("recall_ci")),
+                    f"{_num(g.get('depth_err_mm_mean'), '{:.1f}', ' mm')} / "
+                    f"{_num(g.get('depth_err_pct_mean'), '{:.1f}', ' %')}",
+                    _pct_of(g.get("depth_within_goal")),
+                    _num(g.get("volume_err_pct_mean"), "{:.1f}", " %"),
+                    _frac_ci(g.get("severity_fhwa_agreement"), g.get("severity_fhwa_agreement_ci")),
+                ]
+            )
     return _table(header, rows)
 
 
@@ -224,27 +273,37 @@ def published_table(ev: dict[str, Any], bench: dict[str, Any]) -> list[str]:
     def n(fig: dict[str, Any]) -> str:
         return f"{fig.get('matched', 0)} of {fig.get('truth', 0)} potholes matched" if fig else "not run"
 
-    pan = (f"fusion: shape IoU {_num(fusion.get('shape_iou_mean'))} (placed by GNSS: "
-           f"{_num(fusion.get('iou_mean'))}), volume error "
-           f"{_num(fusion.get('volume_err_pct_mean'), '{:.1f}', ' %')} ({n(fusion)})")  # fmt: skip
+    pan = (
+        f"fusion: shape IoU {_num(fusion.get('shape_iou_mean'))} (placed by GNSS: "
+        f"{_num(fusion.get('iou_mean'))}), volume error "
+        f"{_num(fusion.get('volume_err_pct_mean'), '{:.1f}', ' %')} ({n(fusion)})"
+    )
     talha = "; ".join(
         f"{p}: depth error {_num(f.get('depth_err_pct_mean'), '{:.1f}', ' %')}, FHWA agreement "
         f"{_pct_of(f.get('severity_fhwa_agreement'))} ({n(f)})"
         for p, f in (("fusion", fusion), ("both", both))
     )
     frame = _bench(bench, "mono.service_frame")
-    per_frame = (f"{_num(frame['measured']['median'] * 1e3, '{:.1f}', ' ms')} a frame median, p95 "
-                 f"{_num(frame['measured']['p95'] * 1e3, '{:.1f}', ' ms')} on CPU (`mono.service_frame`)"
-                 if frame and frame.get("unit") == "s" else "`mono.service_frame` not measured")  # fmt: skip
-    suresh = (f"mono: {per_frame}; FHWA agreement {_pct_of(mono.get('severity_fhwa_agreement'))}, score-depth "
-              f"Spearman {_rho_ci(mono.get('score_depth_spearman'), mono.get('score_depth_spearman_ci'))} "
-              f"({n(mono)})")  # fmt: skip
+    per_frame = (
+        f"{_num(frame['measured']['median'] * 1e3, '{:.1f}', ' ms')} a frame median, p95 "
+        f"{_num(frame['measured']['p95'] * 1e3, '{:.1f}', ' ms')} on CPU (`mono.service_frame`)"
+        if frame and frame.get("unit") == "s"
+        else "`mono.service_frame` not measured"
+    )
+    suresh = (
+        f"mono: {per_frame}; FHWA agreement {_pct_of(mono.get('severity_fhwa_agreement'))}, score-depth "
+        f"Spearman {_rho_ci(mono.get('score_depth_spearman'), mono.get('score_depth_spearman_ci'))} "
+        f"({n(mono)})"
+    )
     rows = [
         ["Pan et al. 2024, 3D-profile segmentation", "mean IoU 0.843, mean volume error 4.26 % (6 potholes)", pan],
-        ["Talha et al. 2023, LiDAR-camera fusion", "depth error < 20 %, severity 100 % (16 potholes, 30-50 mph)",
-         talha],
+        [
+            "Talha et al. 2023, LiDAR-camera fusion",
+            "depth error < 20 %, severity 100 % (16 potholes, 30-50 mph)",
+            talha,
+        ],
         ["Suresh Kumar et al., monocular wireframe severity", "24 ms a frame on a GPU (RTX 3060), 42-48 FPS", suresh],
-    ]  # fmt: skip
+    ]
     return _table(["method", "published (their data)", "measured here (simulated drives, all speeds)"], rows)
 
 
@@ -264,9 +323,16 @@ def bench_table(bench: dict[str, Any]) -> list[str]:
             continue
         unit = str(r.get("unit", "s"))
         m, b = r["measured"], r["baseline"]
-        rows.append([f"`{r['name']}`", _fmt_value(m["median"], unit), _fmt_value(m["p95"], unit),
-                     _fmt_value(b["median"], unit), _num(r.get("ratio"), "{:.3g}"),
-                     str(r.get("baseline_name", "")).replace("|", "/")])  # fmt: skip
+        rows.append(
+            [
+                f"`{r['name']}`",
+                _fmt_value(m["median"], unit),
+                _fmt_value(m["p95"], unit),
+                _fmt_value(b["median"], unit),
+                _num(r.get("ratio"), "{:.3g}"),
+                str(r.get("baseline_name", "")).replace("|", "/"),
+            ]
+        )
     return _table(["benchmark", "median", "p95", "baseline median", "ratio", "baseline is"], rows)
 
 
@@ -281,16 +347,31 @@ def cpu_table(bench: dict[str, Any]) -> list[str]:
     for name, row in sorted(procs.items(), key=lambda kv: (not kv[1].get("in_system"), kv[0])):
         label = name if row.get("in_system") else f"{name} (not the system)"
         rows.append([label, _num(row.get("drive_pct"), "{:.1f}", " %"), _num(row.get("idle_pct"), "{:.1f}", " %")])
-    rows.append(["**system total**", _num(f.get("system_drive_pct"), "{:.1f}", " %"),
-                 _num(f.get("system_idle_pct"), "{:.1f}", " %")])  # fmt: skip
-    rows.append([f"**against {cores} cores**", _num(f.get("system_drive_pct_of_all_cores"), "{:.1f}", " %"),
-                 _num(f.get("system_idle_pct") / cores if isinstance(f.get("system_idle_pct"), int | float) else None,
-                      "{:.1f}", " %")])  # fmt: skip
+    rows.append(
+        [
+            "**system total**",
+            _num(f.get("system_drive_pct"), "{:.1f}", " %"),
+            _num(f.get("system_idle_pct"), "{:.1f}", " %"),
+        ]
+    )
+    rows.append(
+        [
+            f"**against {cores} cores**",
+            _num(f.get("system_drive_pct_of_all_cores"), "{:.1f}", " %"),
+            _num(
+                f.get("system_idle_pct") / cores if isinstance(f.get("system_idle_pct"), int | float) else None,
+                "{:.1f}",
+                " %",
+            ),
+        ]
+    )
     d = f.get("drive", {})
-    head = (f"A {d.get('length_m', '?')} m drive at {d.get('speed_mph', '?')} mph ({f.get('drive_s', '?')} s, sensors "
-            f"{', '.join(d.get('sensors', []))}), 1 s windows: median {_num(r['measured']['median'], '{:.1f}', ' %')},"
-            f" p95 {_num(r['measured']['p95'], '{:.1f}', ' %')} of one core; idle ({f.get('idle_s', '?')} s) median "
-            f"{_num(r['baseline']['median'], '{:.1f}', ' %')}.")  # fmt: skip
+    head = (
+        f"A {d.get('length_m', '?')} m drive at {d.get('speed_mph', '?')} mph ({f.get('drive_s', '?')} s, sensors "
+        f"{', '.join(d.get('sensors', []))}), 1 s windows: median {_num(r['measured']['median'], '{:.1f}', ' %')},"
+        f" p95 {_num(r['measured']['p95'], '{:.1f}', ' %')} of one core; idle ({f.get('idle_s', '?')} s) median "
+        f"{_num(r['baseline']['median'], '{:.1f}', ' %')}."
+    )
     return [head, "", *_table(["process", "driving (% of one core)", "idle (% of one core)"], rows)]
 
 
@@ -307,15 +388,25 @@ def eval_command(ev: dict[str, Any]) -> str:
     return cmd + " --json"
 
 
-def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty: bool,
-            plots_dir: str | None, plots_present: list[str], eval_path: str = "out/eval.json",
-            bench_path: str = "out/bench.json") -> str:  # fmt: skip
+def section(
+    ev: dict[str, Any],
+    bench: dict[str, Any],
+    commit: str | None,
+    dirty: bool,
+    plots_dir: str | None,
+    plots_present: list[str],
+    eval_path: str = "out/eval.json",
+    bench_path: str = "out/bench.json",
+) -> str:
     """The whole "## Measured" section (ends with a blank line)."""
     at = f"`{commit}`" if commit else "an unknown commit (not a git checkout)"
     if dirty:
         at += " with uncommitted changes"
-    ran_at = [f"the {what} ran at `{c}`" for what, c in (("evaluation", ev.get("commit")),
-                                                           ("benchmarks", bench.get("commit"))) if c and c != commit]
+    ran_at = [
+        f"the {what} ran at `{c}`"
+        for what, c in (("evaluation", ev.get("commit")), ("benchmarks", bench.get("commit")))
+        if c and c != commit
+    ]
     if ran_at and commit:
         at += f" ({'; '.join(ran_at)})"
     per_speed = (ev.get("drives_per_speed") or 0) * (ev.get("potholes_per_drive") or 0)
@@ -324,14 +415,24 @@ def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty
         ecmd += f" --plots {plots_dir}"
     cores = (_bench(bench, "system.cpu_drive") or {}).get("figures", {}).get("cores")
     placed = placed_table(ev)
-    placed_lines = ["The same drives' observations of each pipeline placed by the simulator's true vehicle pose "
-                    "instead of GNSS (`placed_by_truth`: the pipeline's process as it ran in the whole system, "
-                    "without the placement error and the tracker):", "", *placed, ""] if placed else []  # fmt: skip
+    placed_lines = (
+        [
+            "The same drives' observations of each pipeline placed by the simulator's true vehicle pose "
+            "instead of GNSS (`placed_by_truth`: the pipeline's process as it ran in the whole system, "
+            "without the placement error and the tracker):",
+            "",
+            *placed,
+            "",
+        ]
+        if placed
+        else []
+    )
     lines = [
         HEADING,
         "",
         f"Generated by `tools/measured.py` at commit {at}, from the two commands below"
-        + (f" (this machine: {cores} cores)" if cores else "") + ". Simulated drives (`docs/sim.md`): accuracy "
+        + (f" (this machine: {cores} cores)" if cores else "")
+        + ". Simulated drives (`docs/sim.md`): accuracy "
         "is scored against the simulator's exact truth; fractions with 95 % Wilson intervals.",
         "",
         f"### Accuracy: `{ecmd}`",
@@ -339,8 +440,11 @@ def section(ev: dict[str, Any], bench: dict[str, Any], commit: str | None, dirty
         f"{ev.get('drives_per_speed')} random drive(s) per speed, {per_speed or '?'} potholes per speed; sensors "
         f"rendered: {', '.join(ev.get('rendered') or [])}. Depth error is of the maximum depth; errors are mean "
         "absolute over matched potholes."
-        + (" **A small run: the full evaluation (`make eval`) has >= 100 potholes per speed.**"
-           if per_speed < FULL_SET_PER_SPEED else ""),
+        + (
+            " **A small run: the full evaluation (`make eval`) has >= 100 potholes per speed.**"
+            if per_speed < FULL_SET_PER_SPEED
+            else ""
+        ),
         "",
         *accuracy_table(ev),
         "",
@@ -453,8 +557,16 @@ def main(argv: list[str] | None = None) -> int:
     root = readme.resolve().parent
     commit = args.commit or git_commit(root)
     plots_present = sorted(p.name for p in (root / args.plots).glob("*.png")) if args.plots else []
-    text = section(ev, bench, commit, False if args.commit else git_dirty(root), args.plots, plots_present,
-                   _shown(args.eval, root), _shown(args.bench, root))
+    text = section(
+        ev,
+        bench,
+        commit,
+        False if args.commit else git_dirty(root),
+        args.plots,
+        plots_present,
+        _shown(args.eval, root),
+        _shown(args.bench, root),
+    )
     if args.stdout:
         sys.stdout.write(text)
         return 0

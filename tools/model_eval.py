@@ -57,9 +57,7 @@ def items_from_dirs(images: Path, labels: Path) -> list[Item]:
         raise EvalError(f"--images: not a folder: {images}")
     if not labels.is_dir():
         raise EvalError(f"--labels: not a folder: {labels}")
-    return [
-        Item(p, labels / f"{p.stem}.txt") for p in sorted(images.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES
-    ]
+    return [Item(p, labels / f"{p.stem}.txt") for p in sorted(images.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES]
 
 
 def items_from_split(split_file: Path, root: Path) -> list[Item]:
@@ -84,8 +82,13 @@ def read_yolo_labels(path: Path, width: int, height: int) -> tuple[np.ndarray, n
 
     b, c = read_labels(path)
     xyxy = np.stack(
-        [(b[:, 0] - b[:, 2] / 2) * width, (b[:, 1] - b[:, 3] / 2) * height,
-         (b[:, 0] + b[:, 2] / 2) * width, (b[:, 1] + b[:, 3] / 2) * height], 1
+        [
+            (b[:, 0] - b[:, 2] / 2) * width,
+            (b[:, 1] - b[:, 3] / 2) * height,
+            (b[:, 0] + b[:, 2] / 2) * width,
+            (b[:, 1] + b[:, 3] / 2) * height,
+        ],
+        1,
     ).reshape(-1, 4)
     return xyxy.astype(np.float32), c.astype(np.int64)
 
@@ -95,9 +98,7 @@ def centre_box_baseline(width: int, height: int) -> tuple[np.ndarray, np.ndarray
     return box, np.ones(1), np.zeros(1, np.int64)
 
 
-def evaluate(
-    det: OnnxDetector, items: list[Item], confidence: float, bootstrap: int, seed: int
-) -> dict[str, Any]:
+def evaluate(det: OnnxDetector, items: list[Item], confidence: float, bootstrap: int, seed: int) -> dict[str, Any]:
     results: list[ImageResult] = []
     baseline: list[ImageResult] = []
     problems: list[str] = []

@@ -30,8 +30,14 @@ def _pair_config() -> Config:
 def _frame(seq: int) -> CameraFrame:
     img = np.zeros((720, 1280, 3), np.uint8)
     return CameraFrame(
-        stamp_ns=time.time_ns(), recv_mono_ns=time.monotonic_ns(), seq=seq, source="bench",
-        width=1280, height=720, encoding="bgr8", image=Array.from_numpy(img),
+        stamp_ns=time.time_ns(),
+        recv_mono_ns=time.monotonic_ns(),
+        seq=seq,
+        source="bench",
+        width=1280,
+        height=720,
+        encoding="bgr8",
+        image=Array.from_numpy(img),
     )
 
 
@@ -89,9 +95,17 @@ def bench_scan_codec() -> BenchReport:
     xyz = rng.normal(size=(n, 3)).astype(np.float32)
     u8 = np.zeros(n, np.uint8)
     scan = LidarScan(
-        stamp_ns=1, recv_mono_ns=1, seq=1, source="bench", model="VLP-32C", return_mode="strongest",
-        xyz=Array.from_numpy(xyz), t_offset_s=Array.from_numpy(np.zeros(n, np.float32)),
-        ring=Array.from_numpy(u8), intensity=Array.from_numpy(u8), return_type=Array.from_numpy(u8),
+        stamp_ns=1,
+        recv_mono_ns=1,
+        seq=1,
+        source="bench",
+        model="VLP-32C",
+        return_mode="strongest",
+        xyz=Array.from_numpy(xyz),
+        t_offset_s=Array.from_numpy(np.zeros(n, np.float32)),
+        ring=Array.from_numpy(u8),
+        intensity=Array.from_numpy(u8),
+        return_type=Array.from_numpy(u8),
     )
 
     def codec() -> None:
@@ -115,5 +129,3 @@ def bench_scan_codec() -> BenchReport:
         baseline_name="bare copy of the same array bytes",
         baseline=stats(samples_b),
     )
-
-

@@ -36,8 +36,12 @@ def _idle_drive(real: Path, folder: Path, seconds: float) -> Path:
     start_s = int(manifest["start_ns"]) / 1e9
     first = (real / manifest["files"]["can"]).read_text().splitlines()[0].split()
     (folder / "can.log").write_text(f"({start_s + seconds:.6f}) {first[1]} {first[2]}\n")
-    idle = {"duration_s": seconds, "start_ns": manifest["start_ns"], "files": {"can": "can.log"},
-            "scenario": {"name": "idle"}}  # fmt: skip
+    idle = {
+        "duration_s": seconds,
+        "start_ns": manifest["start_ns"],
+        "files": {"can": "can.log"},
+        "scenario": {"name": "idle"},
+    }
     (folder / "drive.json").write_text(json.dumps(idle))
     return folder
 
@@ -89,8 +93,11 @@ def bench_system_cpu() -> BenchReport:
     for label in sorted(set(busy) | set(idle)):
         if not label.startswith(SYSTEM_PREFIXES) and busy.get(label, 0.0) == idle.get(label, 0.0) == 0.0:
             continue  # a helper that did nothing in either window (e.g. a finished render worker)
-        rows[label] = {"drive_pct": round(busy.get(label, 0.0), 2), "idle_pct": round(idle.get(label, 0.0), 2),
-                       "in_system": label.startswith(SYSTEM_PREFIXES)}  # fmt: skip
+        rows[label] = {
+            "drive_pct": round(busy.get(label, 0.0), 2),
+            "idle_pct": round(idle.get(label, 0.0), 2),
+            "in_system": label.startswith(SYSTEM_PREFIXES),
+        }
     total = sum(v for k, v in busy.items() if k.startswith(SYSTEM_PREFIXES))
     total_idle = sum(v for k, v in idle.items() if k.startswith(SYSTEM_PREFIXES))
     figures: dict[str, Any] = {
@@ -102,8 +109,12 @@ def bench_system_cpu() -> BenchReport:
         "drive_s": round(busy_s, 2),
         "idle_s": round(idle_s, 2),
         "drive": {
-            "speed_mph": SPEED_MPH, "length_m": LENGTH_M, "potholes": POTHOLES, "seed": SEED,
-            "sensors": list(sensors), "cached": cached,
+            "speed_mph": SPEED_MPH,
+            "length_m": LENGTH_M,
+            "potholes": POTHOLES,
+            "seed": SEED,
+            "sensors": list(sensors),
+            "cached": cached,
         },
         "not_in_system": ["sim-play (the simulator)", f"{ROOT_LABEL} (this process: the bus recorder)"],
     }

@@ -31,8 +31,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("names", nargs="*", help="benchmark names or prefixes (default: all)")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     parser.add_argument("--list", action="store_true", help="list the registered benchmarks")
-    parser.add_argument("--exclude", nargs="*", default=[], metavar="NAME",
-                        help="leave out these benchmark names or prefixes")
+    parser.add_argument(
+        "--exclude", nargs="*", default=[], metavar="NAME", help="leave out these benchmark names or prefixes"
+    )
 
 
 def _finite(obj: Any) -> Any:
@@ -48,8 +49,14 @@ def _finite(obj: Any) -> Any:
 
 def _commit() -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parents[2],
-                             capture_output=True, text=True, timeout=10, check=False)  # fmt: skip
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parents[2],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
     except (OSError, subprocess.TimeoutExpired):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
@@ -96,9 +103,15 @@ def run(args: argparse.Namespace) -> int:
         row["wall_s"] = round(time.monotonic() - one_t0, 3)
         log.info("%s took %.1f s", name, row["wall_s"])
         results.append(row)
-    out = {"benchmarks": results, "wall_s": round(time.monotonic() - t0, 3), "cores": os.cpu_count(),
-           "machine": platform.machine(), "python": platform.python_version(), "commit": _commit(),
-           "started_utc": started}  # fmt: skip
+    out = {
+        "benchmarks": results,
+        "wall_s": round(time.monotonic() - t0, 3),
+        "cores": os.cpu_count(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "commit": _commit(),
+        "started_utc": started,
+    }
     if args.json:
         print(json.dumps(_finite(out)))
         return 0

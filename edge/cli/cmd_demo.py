@@ -28,8 +28,12 @@ SENSORS = ("truth", "gnss", "can", "lidar", "camera")
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: the 300 m road)")
     parser.add_argument("--speed-mph", type=float, default=None, help="drive at this constant speed instead")
-    parser.add_argument("--pipeline", choices=["fusion", "mono", "both"], default="both",
-                        help="whose potholes the table shows (both: the tracker's records)")  # fmt: skip
+    parser.add_argument(
+        "--pipeline",
+        choices=["fusion", "mono", "both"],
+        default="both",
+        help="whose potholes the table shows (both: the tracker's records)",
+    )
     parser.add_argument("--out", default="demo-out", help="output folder")
     parser.add_argument("--rate", type=float, default=1.0, help="play faster (>1) or slower than real time")
 
@@ -40,8 +44,10 @@ def _fmt(v: float | None, scale: float = 1.0, digits: int = 0) -> str:
 
 def table(truth: dict[str, Any], result: Any) -> str:
     pairs = {p.truth_id: p for p in result.pairs}
-    head = (f"{'id':<6} {'size':<7} {'depth mm':>9} {'found':>7} {'area m2':>8} {'area err':>9} "
-            f"{'vol err':>8} {'FHWA':<9} {'agrees':<6} {'pos err m':>9}")  # fmt: skip
+    head = (
+        f"{'id':<6} {'size':<7} {'depth mm':>9} {'found':>7} {'area m2':>8} {'area err':>9} "
+        f"{'vol err':>8} {'FHWA':<9} {'agrees':<6} {'pos err m':>9}"
+    )
     lines = [head, "-" * len(head)]
     for tp in truth["potholes"]:
         p = pairs.get(tp["id"])
@@ -112,15 +118,22 @@ def run(args: argparse.Namespace) -> int:
             shown = res
     (out / "report.json").write_text(json.dumps(report, indent=2))
     out_stream = sys.stdout
-    out_stream.write(f"Pothole Edge demo: {sc.name}, {len(tr['potholes'])} potholes, "
-                     f"{sc.vehicle.speed_mph or 0:g} mph; pipeline {args.pipeline}\n\n")  # fmt: skip
+    out_stream.write(
+        f"Pothole Edge demo: {sc.name}, {len(tr['potholes'])} potholes, "
+        f"{sc.vehicle.speed_mph or 0:g} mph; pipeline {args.pipeline}\n\n"
+    )
     if shown is None:
         out_stream.write(f"no results for pipeline {args.pipeline} (its service is not built or did not run)\n")
     else:
         out_stream.write(table(tr, shown))
-    out_stream.write("\nper pipeline: " + ", ".join(
-        f"{k}: " + ("not run" if v is None else f"recall {v['recall']:.2f} precision {v['precision'] or 0:.2f}")
-        for k, v in report["pipelines"].items()) + "\n")  # fmt: skip
+    out_stream.write(
+        "\nper pipeline: "
+        + ", ".join(
+            f"{k}: " + ("not run" if v is None else f"recall {v['recall']:.2f} precision {v['precision'] or 0:.2f}")
+            for k, v in report["pipelines"].items()
+        )
+        + "\n"
+    )
     out_stream.write(f"\nwrote {out / 'queue.sqlite'}, {out / 'truth.json'}, {out / 'report.json'}\n")
     out_stream.write(f"sync it: pothole sync --queue {out / 'queue.sqlite'} --to file:{out / 'potholes.gpkg'}\n")
     return 0

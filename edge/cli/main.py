@@ -33,7 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("tools.queue_cmds", "export the queue as GeoJSON or CSV (read-only)"),
     "model": ("tools.model_eval", "evaluate a detector model on a YOLO-labelled folder"),
     "sync": ("tools.sync.cli", "push the queue to the agency's database or a file"),
-    "calibrate": ("tools.calibrate", "calibrate the LiDAR-camera extrinsic, the LiDAR mount from flat road, or camera intrinsics"),  # noqa: E501
+    "calibrate": (
+        "tools.calibrate",
+        "calibrate the LiDAR-camera extrinsic, the LiDAR mount from flat road, or camera intrinsics",
+    ),
 }
 
 

@@ -33,8 +33,12 @@ class ImageResult:
 
 
 def match_image(
-    det_boxes: np.ndarray, det_scores: np.ndarray, det_classes: np.ndarray, gt_boxes: np.ndarray,
-    gt_classes: np.ndarray, thresholds: np.ndarray = IOU_THRESHOLDS,
+    det_boxes: np.ndarray,
+    det_scores: np.ndarray,
+    det_classes: np.ndarray,
+    gt_boxes: np.ndarray,
+    gt_classes: np.ndarray,
+    thresholds: np.ndarray = IOU_THRESHOLDS,
 ) -> ImageResult:
     """Greedy by score: each detection takes the unmatched same-class GT of highest IoU >= threshold."""
     order = np.argsort(-det_scores, kind="stable")

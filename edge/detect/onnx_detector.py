@@ -64,9 +64,7 @@ def resolve_layout(shape: tuple[int, ...], layout: Layout) -> Literal["yolov8", 
     raise ModelError(f"cannot tell the layout of output {list(shape)}: set detector.layout")
 
 
-def decode(
-    output: np.ndarray, layout: Layout, confidence: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def decode(output: np.ndarray, layout: Layout, confidence: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw output -> (xyxy boxes in network-input pixels, scores, classes) above ``confidence``."""
     kind = resolve_layout(tuple(int(d) for d in output.shape), layout)
     rows = output[0].T if kind == "yolov8" else output[0]
@@ -124,8 +122,13 @@ class OnnxDetector:
             if static[0] != static[1]:
                 raise ModelError(f"{path}: only square inputs are supported, got {shape}")
             if static[0] != input_size:
-                log.info("model %s has a fixed input of %d px (configured %d): using %d", path.name, static[0],
-                         input_size, static[0])
+                log.info(
+                    "model %s has a fixed input of %d px (configured %d): using %d",
+                    path.name,
+                    static[0],
+                    input_size,
+                    static[0],
+                )
             input_size = static[0]
         self.path = path
         self.sha256 = file_sha256(path)

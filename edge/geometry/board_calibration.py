@@ -123,8 +123,10 @@ def find_board_corners(gray: np.ndarray, cols: int, rows: int) -> np.ndarray | N
     if not ok or corners is None:
         return None
     grid = corners.reshape(rows, cols, 2).astype(np.float64)
-    spacing = min(float(np.linalg.norm(np.diff(grid, axis=1), axis=2).min()),
-                  float(np.linalg.norm(np.diff(grid, axis=0), axis=2).min()))  # fmt: skip
+    spacing = min(
+        float(np.linalg.norm(np.diff(grid, axis=1), axis=2).min()),
+        float(np.linalg.norm(np.diff(grid, axis=0), axis=2).min()),
+    )
     half = int(max(2, min(11, math.floor(0.4 * spacing))))
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
     refined = cv2.cornerSubPix(img, corners.astype(np.float32), (half, half), (-1, -1), crit)
@@ -154,8 +156,13 @@ def board_view(corners: np.ndarray, object_points: np.ndarray, k: np.ndarray, di
     r, _ = cv2.Rodrigues(rvec)
     t = tvec.reshape(3)
     normal = r[:, 2]
-    return BoardView(corners=img.reshape(-1, 2), rvec=rvec.reshape(3), tvec=t,
-                     plane=_oriented(normal, float(normal @ t)), rms_px=float(np.sqrt(np.mean(err**2))))  # fmt: skip
+    return BoardView(
+        corners=img.reshape(-1, 2),
+        rvec=rvec.reshape(3),
+        tvec=t,
+        plane=_oriented(normal, float(normal @ t)),
+        rms_px=float(np.sqrt(np.mean(err**2))),
+    )
 
 
 def sparse_points(points: np.ndarray, k: int = 6, factor: float = 3.0) -> np.ndarray:
@@ -178,8 +185,9 @@ def sparse_points(points: np.ndarray, k: int = 6, factor: float = 3.0) -> np.nda
     return np.asarray(kth > factor * float(np.median(kth)))
 
 
-def board_from_cloud(points: np.ndarray, *, threshold_m: float = 0.05, min_points: int = 30, rng: int = 0,
-                     max_points: int = 20000) -> CloudBoard:  # fmt: skip
+def board_from_cloud(
+    points: np.ndarray, *, threshold_m: float = 0.05, min_points: int = 30, rng: int = 0, max_points: int = 20000
+) -> CloudBoard:
     """The board plane in a LiDAR cloud cropped around the board: the dominant plane (RANSAC + refits).
 
     ``threshold_m`` is the RANSAC band (refits tighten it to 3 sigma of the inliers). Isolated points in the
@@ -194,8 +202,9 @@ def board_from_cloud(points: np.ndarray, *, threshold_m: float = 0.05, min_point
     if p.shape[0] < min_points:
         raise BoardCalibrationError(f"{p.shape[0]} finite points; at least {min_points} board points are needed")
     try:
-        fit = ransac_plane(p, threshold=threshold_m, rng=rng, iterations=400, refits=3, sigma_k=3.0,
-                           max_score_points=4000)  # fmt: skip
+        fit = ransac_plane(
+            p, threshold=threshold_m, rng=rng, iterations=400, refits=3, sigma_k=3.0, max_score_points=4000
+        )
     except GeometryError as exc:
         raise BoardCalibrationError(f"no board plane in the cloud: {exc}") from None
     plane, band = fit.plane, fit.threshold
@@ -216,8 +225,9 @@ def board_from_cloud(points: np.ndarray, *, threshold_m: float = 0.05, min_point
         band = min(threshold_m, 3.0 * sigma)
         inl = p[res <= band]
     if inl.shape[0] < min_points:
-        raise BoardCalibrationError(f"{inl.shape[0]} board points on the best plane (of {p.shape[0]}); "
-                                    f"at least {min_points} are needed")  # fmt: skip
+        raise BoardCalibrationError(
+            f"{inl.shape[0]} board points on the best plane (of {p.shape[0]}); at least {min_points} are needed"
+        )
     # orient so that n . x = d with d >= 0 (Plane is n . x + offset = 0)
     oriented = _oriented(plane.normal, -plane.offset)
     res = inl @ oriented.normal - oriented.distance
@@ -279,8 +289,9 @@ def _exp_so3(w: np.ndarray) -> np.ndarray:
     return np.asarray(r)
 
 
-def refine_point_to_plane(r0: np.ndarray, t0: np.ndarray, clouds: list[np.ndarray], planes: list[SensorPlane],
-                          iterations: int = 30) -> tuple[np.ndarray, np.ndarray, int]:  # fmt: skip
+def refine_point_to_plane(
+    r0: np.ndarray, t0: np.ndarray, clouds: list[np.ndarray], planes: list[SensorPlane], iterations: int = 30
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Gauss-Newton on sum_k (1/N_k) sum_i (n_k . (R p_ki + t) - d_k)^2 over (R, t), R updated on the left."""
     r, t = np.asarray(r0, dtype=np.float64).copy(), np.asarray(t0, dtype=np.float64).copy()
     pts = [np.asarray(c, dtype=np.float64) for c in clouds]
@@ -311,13 +322,21 @@ def refine_point_to_plane(r0: np.ndarray, t0: np.ndarray, clouds: list[np.ndarra
 
 
 def _project(points: np.ndarray, k: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    proj, _ = cv2.projectPoints(np.asarray(points, dtype=np.float64).reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                k, dist)  # fmt: skip
+    proj, _ = cv2.projectPoints(
+        np.asarray(points, dtype=np.float64).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), k, dist
+    )
     return np.asarray(proj, dtype=np.float64).reshape(-1, 2)
 
 
-def pose_residual(view: BoardView, cloud: CloudBoard, object_points: np.ndarray, r: np.ndarray, t: np.ndarray,
-                  k: np.ndarray, dist: np.ndarray) -> PoseResidual:  # fmt: skip
+def pose_residual(
+    view: BoardView,
+    cloud: CloudBoard,
+    object_points: np.ndarray,
+    r: np.ndarray,
+    t: np.ndarray,
+    k: np.ndarray,
+    dist: np.ndarray,
+) -> PoseResidual:
     """How one pose agrees under (R, t): LiDAR board points vs the camera's plane, and the board corners.
 
     The corner error: the camera's 3D corners (PnP) moved along the normal onto the LiDAR plane mapped into the
@@ -332,13 +351,19 @@ def pose_residual(view: BoardView, cloud: CloudBoard, object_points: np.ndarray,
     on_lidar = xc - np.outer(xc @ n_l - d_l, n_l)
     err = np.linalg.norm(_project(on_lidar, k, dist) - view.corners, axis=1)
     cosang = float(np.clip(n_l @ view.plane.normal, -1.0, 1.0))
-    return PoseResidual(plane_rms_m=float(np.sqrt(np.mean(res**2))), angle_deg=math.degrees(math.acos(cosang)),
-                        offset_m=float(res.mean()), corner_rms_px=float(np.sqrt(np.mean(err**2))),
-                        corner_max_px=float(err.max()), points=int(q.shape[0]))  # fmt: skip
+    return PoseResidual(
+        plane_rms_m=float(np.sqrt(np.mean(res**2))),
+        angle_deg=math.degrees(math.acos(cosang)),
+        offset_m=float(res.mean()),
+        corner_rms_px=float(np.sqrt(np.mean(err**2))),
+        corner_max_px=float(err.max()),
+        points=int(q.shape[0]),
+    )
 
 
-def on_board(points: np.ndarray, view: BoardView, r: np.ndarray, t: np.ndarray, lo: np.ndarray,
-             hi: np.ndarray) -> np.ndarray:  # fmt: skip
+def on_board(
+    points: np.ndarray, view: BoardView, r: np.ndarray, t: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
     """Bool mask of LiDAR points that fall, under (R, t), inside the board rectangle [lo, hi] (board x, y) the
     camera saw (a stand, a hand or clutter in the plane's band lies outside it)."""
     rb, _ = cv2.Rodrigues(view.rvec.reshape(3, 1))
@@ -346,10 +371,19 @@ def on_board(points: np.ndarray, view: BoardView, r: np.ndarray, t: np.ndarray, 
     return np.asarray((b[:, 0] >= lo[0]) & (b[:, 0] <= hi[0]) & (b[:, 1] >= lo[1]) & (b[:, 1] <= hi[1]))
 
 
-def calibrate_board(views: list[BoardView], clouds: list[CloudBoard], object_points: np.ndarray, k: np.ndarray,
-                    dist: np.ndarray, *, min_spread_deg: float = 5.0, refine: bool = True,
-                    margin_m: float | None = None, min_points: int = 30,
-                    rounds: int = 6) -> BoardCalibration:  # fmt: skip
+def calibrate_board(
+    views: list[BoardView],
+    clouds: list[CloudBoard],
+    object_points: np.ndarray,
+    k: np.ndarray,
+    dist: np.ndarray,
+    *,
+    min_spread_deg: float = 5.0,
+    refine: bool = True,
+    margin_m: float | None = None,
+    min_points: int = 30,
+    rounds: int = 6,
+) -> BoardCalibration:
     """The LiDAR -> optical transform from >= 3 board poses (each an image view and a cloud board).
 
     The closed form (normals, distances) starts the refinement; each refinement round keeps the LiDAR points
@@ -365,8 +399,9 @@ def calibrate_board(views: list[BoardView], clouds: list[CloudBoard], object_poi
     spread = check_normals(n_cam, min_spread_deg)
     check_normals(n_lid, min_spread_deg)
     r0 = rotation_from_normals(n_lid, n_cam)
-    t0 = translation_from_distances(n_cam, np.array([v.plane.distance for v in views]),
-                                    np.array([c.plane.distance for c in clouds]))  # fmt: skip
+    t0 = translation_from_distances(
+        n_cam, np.array([v.plane.distance for v in views]), np.array([c.plane.distance for c in clouds])
+    )
     r, t, its = r0, t0, 0
     final = list(clouds)
     if refine:
@@ -377,13 +412,17 @@ def calibrate_board(views: list[BoardView], clouds: list[CloudBoard], object_poi
             sel = [on_board(c.points, v, r, t, lo, hi) for v, c in zip(views, clouds, strict=True)]
             for i, s in enumerate(sel):
                 if int(s.sum()) < min_points:
-                    raise BoardPoseError(i, f"{int(s.sum())} of the {clouds[i].points.shape[0]} LiDAR plane points "
-                                            f"fall inside the board the camera saw (at least {min_points} needed): "
-                                            f"the cloud does not hold this board")  # fmt: skip
+                    raise BoardPoseError(
+                        i,
+                        f"{int(s.sum())} of the {clouds[i].points.shape[0]} LiDAR plane points "
+                        f"fall inside the board the camera saw (at least {min_points} needed): "
+                        f"the cloud does not hold this board",
+                    )
             if prev is not None and all(np.array_equal(a, b) for a, b in zip(sel, prev, strict=True)):
                 break
-            r, t, n_it = refine_point_to_plane(r, t, [c.points[s] for c, s in zip(clouds, sel, strict=True)],
-                                               [v.plane for v in views])  # fmt: skip
+            r, t, n_it = refine_point_to_plane(
+                r, t, [c.points[s] for c, s in zip(clouds, sel, strict=True)], [v.plane for v in views]
+            )
             its += n_it
             prev = sel
         final = []
@@ -397,6 +436,15 @@ def calibrate_board(views: list[BoardView], clouds: list[CloudBoard], object_poi
     npts = np.array([p.points for p in poses], dtype=np.float64)
     plane_rms = float(np.sqrt(np.sum(npts * np.array([p.plane_rms_m for p in poses]) ** 2) / npts.sum()))
     corner_rms = float(np.sqrt(np.mean([p.corner_rms_px**2 for p in poses])))
-    return BoardCalibration(rotation=r, translation=t, initial_rotation=r0, initial_translation=t0, poses=poses,
-                            clouds=final, plane_rms_m=plane_rms, corner_rms_px=corner_rms, spread_deg=spread,
-                            iterations=its)  # fmt: skip
+    return BoardCalibration(
+        rotation=r,
+        translation=t,
+        initial_rotation=r0,
+        initial_translation=t0,
+        poses=poses,
+        clouds=final,
+        plane_rms_m=plane_rms,
+        corner_rms_px=corner_rms,
+        spread_deg=spread,
+        iterations=its,
+    )

@@ -14,9 +14,22 @@ import numpy as np
 from edge.geometry.errors import CloudFormatError
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
@@ -47,7 +60,7 @@ def read_ply(path: Path) -> Cloud:
         raise CloudFormatError(f"{path}: not a PLY file (no 'ply' magic or no 'end_header')")
     nl = data.find(b"\n", end)
     header = data[:end].decode("ascii", "replace").splitlines()
-    body = data[nl + 1:]
+    body = data[nl + 1 :]
     fmt = ""
     elements: list[tuple[str, int, list[tuple[str, str]]]] = []
     for line in header[1:]:
@@ -134,11 +147,25 @@ def read_pcd(path: Path) -> Cloud:
             fields[name] = arr[:, col]
             col += c
     elif kind == "binary":
-        codes = {("F", 4): "f4", ("F", 8): "f8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4",
-                 ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("U", 8): "u8", ("I", 8): "i8"}
+        codes = {
+            ("F", 4): "f4",
+            ("F", 8): "f8",
+            ("U", 1): "u1",
+            ("U", 2): "u2",
+            ("U", 4): "u4",
+            ("I", 1): "i1",
+            ("I", 2): "i2",
+            ("I", 4): "i4",
+            ("U", 8): "u8",
+            ("I", 8): "i8",
+        }
         try:
-            dt = np.dtype([(f"{n}_{k}", "<" + codes[(t, s)], (c,)) for k, (n, s, t, c)
-                           in enumerate(zip(names, sizes, types, counts, strict=True))])
+            dt = np.dtype(
+                [
+                    (f"{n}_{k}", "<" + codes[(t, s)], (c,))
+                    for k, (n, s, t, c) in enumerate(zip(names, sizes, types, counts, strict=True))
+                ]
+            )
         except KeyError as exc:
             raise CloudFormatError(f"{path}: unsupported PCD field type {exc}") from None
         if len(data) - pos < dt.itemsize * npts:

@@ -80,7 +80,7 @@ def max_depth_points(xy: np.ndarray, d: np.ndarray, *, min_points: int = 150) ->
         return float("nan"), -1
     if n < 10:
         idx = int(np.argmax(d))
-        return float(np.mean(np.sort(d)[-max(1, n // 2):])), idx
+        return float(np.mean(np.sort(d)[-max(1, n // 2) :])), idx
     tree = cKDTree(xy)
     k_loc = int(np.clip(min_points // 4, 3, n))
     _, nn = tree.query(xy, k=k_loc)

@@ -98,8 +98,16 @@ def ransac_plane(
         return p[idx], w[idx]
 
     plane, sigma, thr = ransac_core(
-        take, npts, threshold=threshold, rng=rng, iterations=iterations, max_score_points=max_score_points,
-        max_refit_points=max_refit_points, refits=refits, sigma_k=sigma_k, min_threshold=min_threshold,
+        take,
+        npts,
+        threshold=threshold,
+        rng=rng,
+        iterations=iterations,
+        max_score_points=max_score_points,
+        max_refit_points=max_refit_points,
+        refits=refits,
+        sigma_k=sigma_k,
+        min_threshold=min_threshold,
     )
     sd = p @ plane.normal
     sd += plane.offset
@@ -129,8 +137,10 @@ def ransac_core(
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     score_idx = gen.choice(npts, size=max_score_points, replace=False) if npts > max_score_points else None
     ps, ws = take(np.arange(npts) if score_idx is None else score_idx)
-    samples = np.stack([gen.choice(npts, size=3, replace=False) for _ in range(iterations)]) if npts < 64 else (
-        gen.integers(0, npts, size=(iterations, 3))
+    samples = (
+        np.stack([gen.choice(npts, size=3, replace=False) for _ in range(iterations)])
+        if npts < 64
+        else (gen.integers(0, npts, size=(iterations, 3)))
     )
     a, b, c = (take(samples[:, k])[0] for k in range(3))
     normals = np.cross(b - a, c - a)

@@ -245,9 +245,13 @@ def measure_grid(
             if np.count_nonzero(mask) < cfg.min_region_cells:
                 continue
         potholes.append(_measure_region(n_depth, mask, depth, cnt, obs, road, step_m, x0, y0, xc, yc, cfg))
-    reason = "" if potholes else (
-        f"no pothole: no cell deeper than {seed_depth * 1000:.1f} mm below the road plane "
-        f"grows a region of >= {cfg.min_region_cells} cells"
+    reason = (
+        ""
+        if potholes
+        else (
+            f"no pothole: no cell deeper than {seed_depth * 1000:.1f} mm below the road plane "
+            f"grows a region of >= {cfg.min_region_cells} cells"
+        )
     )
     return ProfileResult(potholes, road, depth, step_m, x0, y0, sigma, thr, reason=reason)
 

@@ -117,8 +117,7 @@ def open_region(mask: np.ndarray, seed: tuple[int, int] | None = None) -> np.nda
     thinner than three cells goes: a growth that leaked along a noise path, a rut's edge), then the
     4-connected part that holds ``seed`` (default: the largest). Empty when nothing survives."""
     m = np.asarray(mask, dtype=bool)
-    opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, CROSS, borderType=cv2.BORDER_CONSTANT,
-                              borderValue=0)  # fmt: skip
+    opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)
     n, labels = cv2.connectedComponents(opened, connectivity=4)
     if n <= 1:
         return np.zeros(m.shape, bool)

@@ -17,8 +17,9 @@ from edge.geometry.errors import GeometryError
 def boundary_cells(mask: np.ndarray) -> np.ndarray:
     """Mask of the cells of ``mask`` with a 4-neighbour outside it (or on the grid's edge)."""
     m = mask.astype(np.uint8)
-    er = cv2.erode(m, np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8), borderType=cv2.BORDER_CONSTANT,
-                   borderValue=0)
+    er = cv2.erode(
+        m, np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0
+    )
     return np.asarray(mask & (er == 0))
 
 
@@ -64,9 +65,7 @@ def min_area_rect_points(xy: np.ndarray) -> Rect:
     return Rect(length, width, a % 180.0, (float(cx + origin[0]), float(cy + origin[1])), corners)
 
 
-def min_area_rect(
-    mask: np.ndarray, x0: float, y0: float, step: float, *, origin_ij: tuple[int, int] = (0, 0)
-) -> Rect:
+def min_area_rect(mask: np.ndarray, x0: float, y0: float, step: float, *, origin_ij: tuple[int, int] = (0, 0)) -> Rect:
     """Minimum-area rectangle of the union of a mask's cells (the corners of every region cell).
 
     ``origin_ij``: the grid cell of ``mask[0, 0]`` when ``mask`` is a crop of the grid (keep a margin
@@ -78,9 +77,7 @@ def min_area_rect(
     er = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     bi, bj = np.nonzero(mask & (er == 0))
     bi, bj = bi + origin_ij[0], bj + origin_ij[1]
-    corners = np.concatenate(
-        [np.column_stack([bi + di, bj + dj]) for di in (0, 1) for dj in (0, 1)], axis=0
-    )
+    corners = np.concatenate([np.column_stack([bi + di, bj + dj]) for di in (0, 1) for dj in (0, 1)], axis=0)
     return min_area_rect_points(cell_to_xy(corners, x0, y0, step))
 
 
@@ -139,8 +136,26 @@ def hull_area(xy: np.ndarray) -> float:
         return 0.0
 
 
-_HULL_PAIRS = ((1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2), (3, 1), (1, 3), (3, -1), (1, -3),
-               (2, 0), (0, 2), (3, 2), (2, 3), (3, -2), (2, -3))
+_HULL_PAIRS = (
+    (1, 0),
+    (0, 1),
+    (1, 1),
+    (1, -1),
+    (2, 1),
+    (1, 2),
+    (2, -1),
+    (1, -2),
+    (3, 1),
+    (1, 3),
+    (3, -1),
+    (1, -3),
+    (2, 0),
+    (0, 2),
+    (3, 2),
+    (2, 3),
+    (3, -2),
+    (2, -3),
+)
 
 
 def lower_hull_candidates(mask: np.ndarray, depth: np.ndarray) -> np.ndarray:

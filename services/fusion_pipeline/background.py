@@ -31,8 +31,14 @@ def _box(a: np.ndarray, k: int) -> np.ndarray:
     return cv2.boxFilter(a, cv2.CV_64F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
 
-def road_surface(mean: np.ndarray, count: np.ndarray, step: float, cfg: BackgroundConfig | None = None,
-                 init: np.ndarray | None = None, sigma_band: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def road_surface(
+    mean: np.ndarray,
+    count: np.ndarray,
+    step: float,
+    cfg: BackgroundConfig | None = None,
+    init: np.ndarray | None = None,
+    sigma_band: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
     """(road height under every cell (NaN where unsupported), the final inlier mask). ``init``: the cells the
     first fit uses (default: every observed cell); ``sigma_band``: widen the inlier band to 3 sigma of the
     residuals (off: the band is exactly below_m .. above_m)."""

@@ -137,8 +137,15 @@ class CameraView:
         vx, vy = inverse(pose, wx, wy)
         return np.column_stack([vx, vy, win.mean[i, j]])
 
-    def _camera_only(self, ox: float, oy: float, fm: FusionMeasurement | None, msg: DetectionBoxes,
-                     pipe: FusionPipeline, mono_ns: int) -> Observation:  # fmt: skip
+    def _camera_only(
+        self,
+        ox: float,
+        oy: float,
+        fm: FusionMeasurement | None,
+        msg: DetectionBoxes,
+        pipe: FusionPipeline,
+        mono_ns: int,
+    ) -> Observation:
         near = min(self.camera_only, key=lambda c: float(np.hypot(c.x - ox, c.y - oy)), default=None)
         if near is not None and np.hypot(near.x - ox, near.y - oy) < SUPPORT_GATE_M:
             co = near
@@ -151,14 +158,28 @@ class CameraView:
         vx, vy = inverse(pipe.last_pose, np.array([ox]), np.array([oy]))
         pipe.seq += 1
         return Observation(
-            stamp_ns=pipe.last_t_ref_ns, recv_mono_ns=mono_ns, seq=pipe.seq, source=pipe.source,
-            clock=pipe.lidar_clock or "host", pipeline="fusion", track_id=co.track_id, status="provisional",
-            method="box-kmeans" if fm is not None else "camera-only", position_m=(float(vx[0]), float(vy[0]), 0.0),
-            position_sigma_m=0.3, outline_m=Array.from_numpy(np.zeros((0, 2), np.float32)),
-            depth_max_m=fm.depth_max_m if fm else None, depth_mean_m=fm.depth_mean_m if fm else None,
-            area_m2=fm.area_m2 if fm else None, volume_m3=fm.volume_hull_m3 if fm else None,
-            length_m=fm.length_m if fm else None, width_m=fm.width_m if fm else None,
-            severity_fhwa=fm.severity_fhwa if fm else None, severity_astm=fm.severity_astm if fm else None,
-            confidence=0.3 if fm is None else 0.45, coverage=0.0,
-            newest_sweep_stamp_ns=pipe.last_sweep_stamp_ns, newest_frame_stamp_ns=msg.stamp_ns,
-        )  # fmt: skip
+            stamp_ns=pipe.last_t_ref_ns,
+            recv_mono_ns=mono_ns,
+            seq=pipe.seq,
+            source=pipe.source,
+            clock=pipe.lidar_clock or "host",
+            pipeline="fusion",
+            track_id=co.track_id,
+            status="provisional",
+            method="box-kmeans" if fm is not None else "camera-only",
+            position_m=(float(vx[0]), float(vy[0]), 0.0),
+            position_sigma_m=0.3,
+            outline_m=Array.from_numpy(np.zeros((0, 2), np.float32)),
+            depth_max_m=fm.depth_max_m if fm else None,
+            depth_mean_m=fm.depth_mean_m if fm else None,
+            area_m2=fm.area_m2 if fm else None,
+            volume_m3=fm.volume_hull_m3 if fm else None,
+            length_m=fm.length_m if fm else None,
+            width_m=fm.width_m if fm else None,
+            severity_fhwa=fm.severity_fhwa if fm else None,
+            severity_astm=fm.severity_astm if fm else None,
+            confidence=0.3 if fm is None else 0.45,
+            coverage=0.0,
+            newest_sweep_stamp_ns=pipe.last_sweep_stamp_ns,
+            newest_frame_stamp_ns=msg.stamp_ns,
+        )

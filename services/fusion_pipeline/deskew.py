@@ -47,8 +47,15 @@ def crop_mask(p: np.ndarray, crop: Crop) -> np.ndarray:
     return (x >= crop.x_min_m) & (x <= crop.x_max_m) & (np.abs(y) <= crop.half_width_m) & (np.abs(z) <= crop.z_max_m)
 
 
-def deskew(xyz_sensor: np.ndarray, t_offset_s: np.ndarray, stamp_ns: int, r: np.ndarray, t: np.ndarray,
-           odo: Odometry, crop: Crop) -> DeskewedSweep:  # fmt: skip
+def deskew(
+    xyz_sensor: np.ndarray,
+    t_offset_s: np.ndarray,
+    stamp_ns: int,
+    r: np.ndarray,
+    t: np.ndarray,
+    odo: Odometry,
+    crop: Crop,
+) -> DeskewedSweep:
     """Cropped points of one sweep in the vehicle frame at the newest point's time."""
     n_raw = int(xyz_sensor.shape[0])
     p = to_vehicle(np.asarray(xyz_sensor, dtype=np.float32), r, t)

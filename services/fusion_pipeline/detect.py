@@ -84,9 +84,13 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     obs = win.observed & np.isfinite(resid)
     if np.count_nonzero(obs) < 50:
         return [], []
-    pc = ProfileConfig(seed_depth_m=cfg.seed_depth_m, min_region_cells=cfg.min_cells,
-                       min_points_depth=cfg.depth_points, min_depth_threshold_m=0.003,
-                       open_regions=cfg.open_regions)  # fmt: skip
+    pc = ProfileConfig(
+        seed_depth_m=cfg.seed_depth_m,
+        min_region_cells=cfg.min_cells,
+        min_points_depth=cfg.depth_points,
+        min_depth_threshold_m=0.003,
+        open_regions=cfg.open_regions,
+    )
     filled = np.ascontiguousarray(np.where(obs, resid, 0.0), dtype=np.float64)
     idx = fill_nan_inplace(filled, obs, cfg.fill_iterations, 3)
     known = obs.copy()
@@ -94,8 +98,7 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     count = np.where(obs, win.count, 0)
     count.reshape(-1)[idx] = 1
     try:
-        res = measure_grid(filled, known, step_m=win.step, x0=win.x0, y0=win.y0, count=count, plane=FLAT,
-                           config=pc)  # fmt: skip
+        res = measure_grid(filled, known, step_m=win.step, x0=win.x0, y0=win.y0, count=count, plane=FLAT, config=pc)
     except GeometryError:
         return [], []
     acc: list[Detection] = []
@@ -116,8 +119,15 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
         rows = np.flatnonzero(region.any(axis=1))
         cols = np.flatnonzero(region.any(axis=0))
         edge = rows[0] == 0 or cols[0] == 0 or rows[-1] == m_rows - 1 or cols[-1] == n_cols - 1
-        d = Detection(p, float(p.centroid_xyz[0]), float(p.centroid_xyz[1]), p.outline_xyz[:, :2].copy(),
-                      coverage, res.sigma_cell_m, bool(edge))  # fmt: skip
+        d = Detection(
+            p,
+            float(p.centroid_xyz[0]),
+            float(p.centroid_xyz[1]),
+            p.outline_xyz[:, :2].copy(),
+            coverage,
+            res.sigma_cell_m,
+            bool(edge),
+        )
         if p.depth_max_m < cfg.min_depth_m:
             d.reason = f"depth {p.depth_max_m * 1000:.1f} mm < {cfg.min_depth_m * 1000:.0f} mm"
         elif p.depth_max_m < cfg.report_depth_m:
@@ -142,16 +152,19 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     return acc, rej
 
 
-def floor_measured(p: PotholeMeasurement, depth: np.ndarray, obs: np.ndarray, count: np.ndarray, step: float,
-                   cfg: FloorConfig) -> PotholeMeasurement:  # fmt: skip
+def floor_measured(
+    p: PotholeMeasurement, depth: np.ndarray, obs: np.ndarray, count: np.ndarray, step: float, cfg: FloorConfig
+) -> PotholeMeasurement:
     """The region's depth, area and volume with its hidden part (:mod:`.floor`): the region extended into the
     unobserved cells inside the ellipse of its certain outline, the bowl profile fitted to its observed cells."""
     rows = np.flatnonzero(p.mask.any(axis=1))
     cols = np.flatnonzero(p.mask.any(axis=0))
     h, w = p.mask.shape
     mg = cfg.margin_cells
-    sl = (slice(max(int(rows[0]) - mg, 0), min(int(rows[-1]) + 1 + mg, h)),
-          slice(max(int(cols[0]) - mg, 0), min(int(cols[-1]) + 1 + mg, w)))  # fmt: skip
+    sl = (
+        slice(max(int(rows[0]) - mg, 0), min(int(rows[-1]) + 1 + mg, h)),
+        slice(max(int(cols[0]) - mg, 0), min(int(cols[-1]) + 1 + mg, w)),
+    )
     mk, dp, ob, ct = p.mask[sl], depth[sl], obs[sl], count[sl]
     ext = extend_hidden(mk, ob, cfg.max_growth) if cfg.extend_hidden else mk
     extra = ext & ~mk
@@ -164,9 +177,17 @@ def floor_measured(p: PotholeMeasurement, depth: np.ndarray, obs: np.ndarray, co
     if n_extra:
         mask = p.mask.copy()
         mask[sl] = ext
-    return replace(p, mask=mask, n_cells=p.n_cells + n_extra, area_m2=area, depth_max_m=dmax, volume_m3=vol,
-                   depth_mean_m=vol / area if area > 0 else 0.0, severity_fhwa=fhwa_severity(max(dmax, 0.0), p.width_m),
-                   severity_astm=astm_severity(max(dmax, 0.0), 0.5 * (p.length_m + p.width_m)))  # fmt: skip
+    return replace(
+        p,
+        mask=mask,
+        n_cells=p.n_cells + n_extra,
+        area_m2=area,
+        depth_max_m=dmax,
+        volume_m3=vol,
+        depth_mean_m=vol / area if area > 0 else 0.0,
+        severity_fhwa=fhwa_severity(max(dmax, 0.0), p.width_m),
+        severity_astm=astm_severity(max(dmax, 0.0), 0.5 * (p.length_m + p.width_m)),
+    )
 
 
 def regions_dilated(shape: tuple[int, ...], masks: list[np.ndarray]) -> np.ndarray:
@@ -204,8 +225,14 @@ def lower_road(win: Window, holes: np.ndarray, bg: np.ndarray, cfg: DetectConfig
     lies below."""
     with np.errstate(invalid="ignore"):
         start = ~holes & (win.mean - bg <= LOW_ROAD.above_m)  # start from what lies under the road fit
-    low, _ = road_surface(win.mean, np.where(holes, 0, win.count), win.step,
-                          replace(LOW_ROAD, box_m=cfg.background.box_m), init=start, sigma_band=False)  # fmt: skip
+    low, _ = road_surface(
+        win.mean,
+        np.where(holes, 0, win.count),
+        win.step,
+        replace(LOW_ROAD, box_m=cfg.background.box_m),
+        init=start,
+        sigma_band=False,
+    )
     return low
 
 
@@ -239,9 +266,16 @@ def rim_corrected(p: PotholeMeasurement, depth: np.ndarray, step: float, kernel:
     vol = p.volume_m3 + float(dr.sum()) * s2
     grow = math.sqrt(area / max(p.area_m2, 1e-12))
     length, width = p.length_m * grow, p.width_m * grow
-    return replace(p, area_m2=area, volume_m3=vol, depth_mean_m=vol / area if area > 0 else 0.0, length_m=length,
-                   width_m=width, severity_fhwa=fhwa_severity(max(p.depth_max_m, 0.0), width),
-                   severity_astm=astm_severity(max(p.depth_max_m, 0.0), 0.5 * (length + width)))  # fmt: skip
+    return replace(
+        p,
+        area_m2=area,
+        volume_m3=vol,
+        depth_mean_m=vol / area if area > 0 else 0.0,
+        length_m=length,
+        width_m=width,
+        severity_fhwa=fhwa_severity(max(p.depth_max_m, 0.0), width),
+        severity_astm=astm_severity(max(p.depth_max_m, 0.0), 0.5 * (length + width)),
+    )
 
 
 @dataclass

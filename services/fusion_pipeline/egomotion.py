@@ -30,8 +30,14 @@ class OdometryCounters:
 class Odometry:
     """2-D poses (x, y, yaw) of the vehicle in the odometry frame as a function of time (UTC ns)."""
 
-    def __init__(self, *, fallback_after_s: float = 0.3, max_extrapolate_s: float = 1.0,
-                 history_s: float = 10.0, max_speed_mps: float = 70.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        *,
+        fallback_after_s: float = 0.3,
+        max_extrapolate_s: float = 1.0,
+        history_s: float = 10.0,
+        max_speed_mps: float = 70.0,
+    ) -> None:
         self.fallback_after_ns = int(fallback_after_s * 1e9)
         self.max_extrapolate_ns = int(max_extrapolate_s * 1e9)
         self.history_ns = int(history_s * 1e9)
@@ -61,8 +67,14 @@ class Odometry:
     def _append(self, t_ns: int, v: float, w: float) -> None:
         if not self._t:
             self._t.append(t_ns)
-            for d, val in ((self._x, 0.0), (self._y, 0.0), (self._yaw, 0.0), (self._v, v), (self._w, w),
-                           (self._s, 0.0)):  # fmt: skip
+            for d, val in (
+                (self._x, 0.0),
+                (self._y, 0.0),
+                (self._yaw, 0.0),
+                (self._v, v),
+                (self._w, w),
+                (self._s, 0.0),
+            ):
                 d.append(val)
             self._arrays = None
             return
@@ -151,8 +163,15 @@ class Odometry:
     def _as_arrays(self) -> tuple[np.ndarray, ...]:
         if self._arrays is None:
             t = np.asarray(self._t, dtype=np.int64)
-            self._arrays = (t, np.asarray(self._x), np.asarray(self._y), np.asarray(self._yaw),
-                            np.asarray(self._v), np.asarray(self._w), np.asarray(self._s))  # fmt: skip
+            self._arrays = (
+                t,
+                np.asarray(self._x),
+                np.asarray(self._y),
+                np.asarray(self._yaw),
+                np.asarray(self._v),
+                np.asarray(self._w),
+                np.asarray(self._s),
+            )
         return self._arrays
 
     def pose_at(self, t_ns: np.ndarray | int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

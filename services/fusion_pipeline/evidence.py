@@ -103,9 +103,15 @@ class FrameBuffer:
         return best if best is not None and abs(best.stamp_ns - stamp_ns) <= tol_ns else None
 
 
-def best_crop(frames: deque[BufferedFrame] | list[BufferedFrame], outline_odo: np.ndarray, proj: Projector,
-              *, margin_px: int = 24, quality: int = 85,
-              min_area_px: float = MIN_AREA_PX) -> tuple[bytes | None, int | None]:  # fmt: skip
+def best_crop(
+    frames: deque[BufferedFrame] | list[BufferedFrame],
+    outline_odo: np.ndarray,
+    proj: Projector,
+    *,
+    margin_px: int = 24,
+    quality: int = 85,
+    min_area_px: float = MIN_AREA_PX,
+) -> tuple[bytes | None, int | None]:
     """(JPEG bytes, the frame's stamp) of the frame where the outline is largest and fully in view; (None, None)
     when it is in no frame, or covers fewer than min_area_px pixels in each."""
     if outline_odo.shape[0] < 3:

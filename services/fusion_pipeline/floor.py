@@ -82,8 +82,9 @@ def extend_hidden(mask: np.ndarray, observed: np.ndarray, max_growth: float = 0.
     return grown
 
 
-def fit_floor(mask: np.ndarray, depth: np.ndarray, observed: np.ndarray, count: np.ndarray,
-              cfg: FloorConfig | None = None) -> FloorFit | None:  # fmt: skip
+def fit_floor(
+    mask: np.ndarray, depth: np.ndarray, observed: np.ndarray, count: np.ndarray, cfg: FloorConfig | None = None
+) -> FloorFit | None:
     """The bowl profile of a region (boolean ``mask``) from its observed cells' depths (metres, down positive);
     None when too few cells were seen or the region has no interior."""
     c = cfg or FloorConfig()
@@ -115,8 +116,11 @@ def fit_floor(mask: np.ndarray, depth: np.ndarray, observed: np.ndarray, count: 
     n_floor = int(np.count_nonzero(floor))
     floor_seen = float(np.count_nonzero(floor & seen)) / n_floor if n_floor else 1.0
     good = floor & seen & (count >= c.floor_points)
-    floor_d = float(np.percentile(depth[good], c.floor_percentile)) if np.count_nonzero(good) >= c.min_floor_cells \
-        else float("nan")  # fmt: skip
+    floor_d = (
+        float(np.percentile(depth[good], c.floor_percentile))
+        if np.count_nonzero(good) >= c.min_floor_cells
+        else float("nan")
+    )
     model = np.where(mask, d_fit * (1.0 - (1.0 - t) ** p), 0.0)
     return FloorFit(d_fit, p, floor_seen, floor_d, model, float(np.sqrt(sse / max(float(w.sum()), 1e-12))))
 
@@ -130,8 +134,9 @@ def floor_depth(measured_m: float, fit: FloorFit | None) -> float:
     return max(measured_m, fit.floor_depth_m)
 
 
-def filled_volume(mask: np.ndarray, depth: np.ndarray, observed: np.ndarray, fit: FloorFit | None,
-                  step: float) -> float:  # fmt: skip
+def filled_volume(
+    mask: np.ndarray, depth: np.ndarray, observed: np.ndarray, fit: FloorFit | None, step: float
+) -> float:
     """S * sum(d) over the region: observed cells with their depth, unobserved ones with the deeper of the fitted
     profile and their given (gap-filled) depth."""
     seen = mask & observed & np.isfinite(depth)

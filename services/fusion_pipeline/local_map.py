@@ -55,8 +55,9 @@ class LocalMap:
         self.tiles: dict[tuple[int, int], Tile] = {}
         self.points = 0
 
-    def add(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, stamp_ns: int = 0,
-            intensity: np.ndarray | None = None) -> int:  # fmt: skip
+    def add(
+        self, x: np.ndarray, y: np.ndarray, z: np.ndarray, stamp_ns: int = 0, intensity: np.ndarray | None = None
+    ) -> int:
         """Accumulate points (odometry frame) and their return intensities (0 when not given); returns how many
         were added."""
         if x.size == 0:
@@ -70,8 +71,11 @@ class LocalMap:
         cnt = np.bincount(key, minlength=size).reshape(nx, ny)
         sz = np.bincount(key, weights=z, minlength=size).reshape(nx, ny)
         sz2 = np.bincount(key, weights=z * z, minlength=size).reshape(nx, ny)
-        si = np.bincount(key, weights=np.asarray(intensity, dtype=np.float64), minlength=size).reshape(nx, ny) \
-            if intensity is not None else np.zeros((nx, ny))  # fmt: skip
+        si = (
+            np.bincount(key, weights=np.asarray(intensity, dtype=np.float64), minlength=size).reshape(nx, ny)
+            if intensity is not None
+            else np.zeros((nx, ny))
+        )
         for tx in range(ix0 // TILE, (ix0 + nx - 1) // TILE + 1):
             for ty in range(iy0 // TILE, (iy0 + ny - 1) // TILE + 1):
                 a0, a1 = max(tx * TILE, ix0), min((tx + 1) * TILE, ix0 + nx)
@@ -81,8 +85,12 @@ class LocalMap:
                     continue
                 t = self.tiles.get((tx, ty))
                 if t is None:
-                    t = self.tiles[(tx, ty)] = Tile(np.zeros((TILE, TILE), np.int32), np.zeros((TILE, TILE)),
-                                                    np.zeros((TILE, TILE)), np.zeros((TILE, TILE)))  # fmt: skip
+                    t = self.tiles[(tx, ty)] = Tile(
+                        np.zeros((TILE, TILE), np.int32),
+                        np.zeros((TILE, TILE)),
+                        np.zeros((TILE, TILE)),
+                        np.zeros((TILE, TILE)),
+                    )
                 sl = (slice(a0 - tx * TILE, a1 - tx * TILE), slice(b0 - ty * TILE, b1 - ty * TILE))
                 t.count[sl] += c.astype(np.int32)
                 t.sum_z[sl] += sz[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]

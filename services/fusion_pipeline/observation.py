@@ -23,9 +23,19 @@ def confidence(c: Candidate) -> float:
     return float(round(min(1.0, base), 3))
 
 
-def build(c: Candidate, *, pose_ref: tuple[float, float, float], stamp_ns: int, mono_ns: int, seq: int,
-          source: str, clock: Clock, sweep_stamp_ns: int, frame_stamp_ns: int | None = None,
-          evidence: bytes | None = None) -> Observation:  # fmt: skip
+def build(
+    c: Candidate,
+    *,
+    pose_ref: tuple[float, float, float],
+    stamp_ns: int,
+    mono_ns: int,
+    seq: int,
+    source: str,
+    clock: Clock,
+    sweep_stamp_ns: int,
+    frame_stamp_ns: int | None = None,
+    evidence: bytes | None = None,
+) -> Observation:
     """The observation of a candidate; positions in the vehicle frame at ``pose_ref`` (the pose at stamp_ns)."""
     m = c.det.m
     vx, vy = inverse(pose_ref, np.array([c.x]), np.array([c.y]))

@@ -83,8 +83,9 @@ class BandState:
 
 
 class FusionPipeline:
-    def __init__(self, cfg: PipelineConfig, lidar_ext: tuple[np.ndarray, np.ndarray],
-                 source: str = "service-fusion") -> None:  # fmt: skip
+    def __init__(
+        self, cfg: PipelineConfig, lidar_ext: tuple[np.ndarray, np.ndarray], source: str = "service-fusion"
+    ) -> None:
         self.cfg = cfg
         self.r_ext, self.t_ext = lidar_ext
         self.source = source
@@ -171,8 +172,11 @@ class FusionPipeline:
             # a LiDAR clock off from the speed's (no PPS, a device clock): move the sweep onto the speed's clock
             # (its receipt against the newest speed sample's receipt)
             self.counters.clock_mismatch += 1
-            self._error("clock_mismatch", f"scan stamp {offset / 1e9:+.1f} s from the speed's clock "
-                        f"(LiDAR clock {msg.clock}); the sweep placed by its receipt time")  # fmt: skip
+            self._error(
+                "clock_mismatch",
+                f"scan stamp {offset / 1e9:+.1f} s from the speed's clock "
+                f"(LiDAR clock {msg.clock}); the sweep placed by its receipt time",
+            )
             span_ns = round(float(toff.max()) * 1e9) if toff.size else 0
             stamp -= offset + span_ns  # the sweep is complete when it arrives: its newest point ~ its receipt
         self.counters.sweeps += 1
@@ -198,8 +202,9 @@ class FusionPipeline:
         ox, oy = compose(sw.pose_ref, p[road, 0], p[road, 1])
         inten = msg.intensity.to_numpy()
         kept_i = inten[sw.keep] if sw.keep is not None and inten.shape == (xyz.shape[0],) else None
-        self.counters.points_mapped += self.map.add(ox, oy, z[road], msg.stamp_ns,
-                                                    kept_i[road] if kept_i is not None else None)  # fmt: skip
+        self.counters.points_mapped += self.map.add(
+            ox, oy, z[road], msg.stamp_ns, kept_i[road] if kept_i is not None else None
+        )
         self.map.evict(sw.pose_ref[0], sw.pose_ref[1])
         self.last_sweep_stamp_ns = msg.stamp_ns
         self.last_pose = sw.pose_ref
@@ -229,8 +234,7 @@ class FusionPipeline:
         ix1, iy1 = self.map.cell_of(float(ox.max()), float(oy.max()))
         return ix0, iy0, ix1 - ix0 + 1, iy1 - iy0 + 1
 
-    def _run_band(self, name: str, band: BandState, travelled: float, clock: Clock,
-                  mono_ns: int) -> list[Observation]:  # fmt: skip
+    def _run_band(self, name: str, band: BandState, travelled: float, clock: Clock, mono_ns: int) -> list[Observation]:
         c = self.cfg
         lo = band.line_m - travelled - 0.5  # centroids that crossed the line since the previous run (and slack)
         ix0, iy0, nx, ny = self._window_cells(lo - c.window_back_m, band.line_m + c.window_ahead_m)
@@ -267,8 +271,15 @@ class FusionPipeline:
             evidence, frame_ns = self.camera.evidence(cand, self.odo, now_ns=self.last_t_ref_ns)
         cand.published += 1
         self.seq += 1
-        return observation.build(cand, pose_ref=self.last_pose, stamp_ns=self.last_t_ref_ns, mono_ns=mono_ns,
-                                 seq=self.seq, source=self.source, clock=clock,
-                                 sweep_stamp_ns=self.last_sweep_stamp_ns or self.last_t_ref_ns,
-                                 frame_stamp_ns=frame_ns if frame_ns is not None else cand.evidence_stamp_ns,
-                                 evidence=evidence)  # fmt: skip
+        return observation.build(
+            cand,
+            pose_ref=self.last_pose,
+            stamp_ns=self.last_t_ref_ns,
+            mono_ns=mono_ns,
+            seq=self.seq,
+            source=self.source,
+            clock=clock,
+            sweep_stamp_ns=self.last_sweep_stamp_ns or self.last_t_ref_ns,
+            frame_stamp_ns=frame_ns if frame_ns is not None else cand.evidence_stamp_ns,
+            evidence=evidence,
+        )

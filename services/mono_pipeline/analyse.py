@@ -98,8 +98,15 @@ def evidence(bgr: np.ndarray | None, box: Box, quality: int) -> bytes | None:
     return bytes(buf.tobytes()) if ok else None
 
 
-def analyse(patch: DepthPatch, cam: CameraModel, cfg: MonoConfig, stamp_ns: int, earlier_stamp_ns: int | None,
-            roi: Box, bgr: np.ndarray | None = None) -> Measurement | None:  # fmt: skip
+def analyse(
+    patch: DepthPatch,
+    cam: CameraModel,
+    cfg: MonoConfig,
+    stamp_ns: int,
+    earlier_stamp_ns: int | None,
+    roi: Box,
+    bgr: np.ndarray | None = None,
+) -> Measurement | None:
     p = _downscale(patch, cfg.max_roi_px)
     metric = p.kind == "metric"
     depth = p.depth
@@ -131,13 +138,29 @@ def analyse(patch: DepthPatch, cam: CameraModel, cfg: MonoConfig, stamp_ns: int,
             return None
         dmax, dmean, vol, fhwa = mm.depth_max_m, mm.depth_mean_m, mm.volume_m3, mm.severity_fhwa
     sc = severity(depth, zr, region, cfg, metric=metric, area_m2=g.area_m2)
-    nodes = np.column_stack([p.box[0] + (wf.nodes[:, 0] + 0.5) / p.scale - 0.5,
-                             p.box[1] + (wf.nodes[:, 1] + 0.5) / p.scale - 0.5]).astype(np.float32)  # fmt: skip
+    nodes = np.column_stack(
+        [p.box[0] + (wf.nodes[:, 0] + 0.5) / p.scale - 0.5, p.box[1] + (wf.nodes[:, 1] + 0.5) / p.scale - 0.5]
+    ).astype(np.float32)
     del uu, vv
     return Measurement(
-        stamp_ns=stamp_ns, earlier_stamp_ns=earlier_stamp_ns, box=roi, depth_kind=p.kind,
-        position_m=g.centroid_m, outline_m=g.outline_m, area_m2=g.area_m2, length_m=g.length_m, width_m=g.width_m,
-        score=sc.score, score_class=sc.klass, irregularity=sc.irregularity, nodes_px=nodes, edges=wf.edges,
-        depth_max_m=dmax, depth_mean_m=dmean, volume_m3=vol, severity_fhwa=fhwa, plane_rms=p.plane_rms,
+        stamp_ns=stamp_ns,
+        earlier_stamp_ns=earlier_stamp_ns,
+        box=roi,
+        depth_kind=p.kind,
+        position_m=g.centroid_m,
+        outline_m=g.outline_m,
+        area_m2=g.area_m2,
+        length_m=g.length_m,
+        width_m=g.width_m,
+        score=sc.score,
+        score_class=sc.klass,
+        irregularity=sc.irregularity,
+        nodes_px=nodes,
+        edges=wf.edges,
+        depth_max_m=dmax,
+        depth_mean_m=dmean,
+        volume_m3=vol,
+        severity_fhwa=fhwa,
+        plane_rms=p.plane_rms,
         evidence_jpeg=evidence(bgr, roi, cfg.evidence_jpeg_quality),
-    )  # fmt: skip
+    )

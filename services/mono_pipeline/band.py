@@ -121,10 +121,12 @@ class BandSearch:
         # earlier frame is p' = Rz p + (dx, dy) (PlanarMotion.to_earlier), its cell row' = (far - x') / e - .5,
         # column' = (hw - y') / e - .5: an affine map of (q, r), as warpAffine's inverse map wants it
         e, far, hw = s.cell_m, s.far_m, s.half_width_m
-        m = np.array([
-            [c, sn, (hw - (sn * (far - 0.5 * e) + c * (hw - 0.5 * e) + motion.dy)) / e - 0.5],
-            [-sn, c, (far - (c * (far - 0.5 * e) - sn * (hw - 0.5 * e) + motion.dx)) / e - 0.5],
-        ])  # fmt: skip
+        m = np.array(
+            [
+                [c, sn, (hw - (sn * (far - 0.5 * e) + c * (hw - 0.5 * e) + motion.dy)) / e - 0.5],
+                [-sn, c, (far - (c * (far - 0.5 * e) - sn * (hw - 0.5 * e) + motion.dx)) / e - 0.5],
+            ]
+        )
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
         size = (self.ny, self.nx)
         self.sum_wd = np.asarray(cv2.warpAffine(self.sum_wd, m, size, flags=flags, borderValue=0.0), np.float32)
@@ -139,8 +141,9 @@ class BandSearch:
 
     def search(self, pair: FramePair) -> list[Candidate]:
         """One search on the current pair (its motion set); the grid must already be carried to this frame."""
-        hs, _inner, ppc = self.source.residual_heights(pair, self.band, self.s.scale, None, with_sensitivity=True,
-                                                       margin_px=BORDER_PX)  # fmt: skip
+        hs, _inner, ppc = self.source.residual_heights(
+            pair, self.band, self.s.scale, None, with_sensitivity=True, margin_px=BORDER_PX
+        )
         h, valid = hs.height, hs.valid.copy()
         paint = self.paint_mask(pair.current)
         if paint.shape == valid.shape:
@@ -179,7 +182,7 @@ class BandSearch:
             x, y, ww, hh, area = (int(a) for a in st[i])
             if area < 4:
                 continue
-            pts = np.column_stack(np.nonzero(labels[y:y + hh, x:x + ww] == i)).astype(np.float32)
+            pts = np.column_stack(np.nonzero(labels[y : y + hh, x : x + ww] == i)).astype(np.float32)
             (_, _), (e1, e2), _ = cv2.minAreaRect(pts)
             long_m, short_m = max(e1, e2) * s.cell_m + s.cell_m, min(e1, e2) * s.cell_m + s.cell_m
             if short_m < s.min_size_m:
@@ -192,16 +195,19 @@ class BandSearch:
             r_sel, c_sel = np.nonzero(part)
             xs, ys = self.gx[r_sel, c_sel], self.gy[r_sel, c_sel]
             pad = 0.35 * max(long_m, 0.3)
-            corners = np.array([[a, b, 0.0] for a in (xs.min() - pad, xs.max() + pad)
-                                for b in (ys.min() - pad, ys.max() + pad)])  # fmt: skip
+            corners = np.array(
+                [[a, b, 0.0] for a in (xs.min() - pad, xs.max() + pad) for b in (ys.min() - pad, ys.max() + pad)]
+            )
             uv = self.cam.project(corners)
             if not np.all(np.isfinite(uv)):
                 continue
-            b = clip_box((uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()), self.cam.width,
-                         self.cam.height)  # fmt: skip
+            b = clip_box(
+                (uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()), self.cam.width, self.cam.height
+            )
             if b is None:
                 continue
-            out.append(Candidate(b, (float(xs.mean()), float(ys.mean())), float(mean[part].max()),
-                                 float(z[part].max())))  # fmt: skip
+            out.append(
+                Candidate(b, (float(xs.mean()), float(ys.mean())), float(mean[part].max()), float(z[part].max()))
+            )
         out.sort(key=lambda c: -c.z)
         return out[: s.max_rois]

@@ -70,7 +70,7 @@ def remove_ring_affine(flow: np.ndarray, inner: Box) -> np.ndarray:
     cols = np.arange(w, dtype=np.float32)[None, :]
     for c in range(2):
         coef, _ = robust_plane(jj, ii, flow[ii, jj, c], k_mad=3.0)
-        out[:, :, c] -= (np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows)
+        out[:, :, c] -= np.float32(coef[0]) + np.float32(coef[1]) * cols + np.float32(coef[2]) * rows
     return out
 
 
@@ -80,8 +80,16 @@ class MotionDepth:
     kind: DepthKind = "metric"
     needs_earlier = True
 
-    def __init__(self, cam: CameraModel, *, preset: str = "medium", ring_frac: float = 0.35,
-                 ring_min_px: int = 10, max_crop_px: int = 256, horizon_margin_px: int = 40) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cam: CameraModel,
+        *,
+        preset: str = "medium",
+        ring_frac: float = 0.35,
+        ring_min_px: int = 10,
+        max_crop_px: int = 256,
+        horizon_margin_px: int = 40,
+    ) -> None:
         self.cam = cam
         self.flow = make_flow(preset)
         self.ring_frac = ring_frac
@@ -90,9 +98,16 @@ class MotionDepth:
         horizon = cam.project(cam.centre_v[None, :] + np.array([[1000.0, 0.0, 0.0]]))[0, 1]
         self.top = int(max(0.0, horizon + horizon_margin_px)) if math.isfinite(horizon) else 0
 
-    def residual_heights(self, pair: FramePair, crop: Box, scale: float, inner_box: Box | None, *,
-                         with_sensitivity: bool = False, margin_px: float = 0.0,
-                         ) -> tuple[Heights, Box, float]:  # fmt: skip
+    def residual_heights(
+        self,
+        pair: FramePair,
+        crop: Box,
+        scale: float,
+        inner_box: Box | None,
+        *,
+        with_sensitivity: bool = False,
+        margin_px: float = 0.0,
+    ) -> tuple[Heights, Box, float]:
         """Heights above the road plane over ``crop`` (frame pixels) sampled at ``scale`` cells per pixel: the
         earlier frame warped onto the crop by the road homography, DIS residual flow, its affine part fitted
         outside ``inner_box`` (None: over all of the crop) removed, triangulated in closed form.
@@ -112,15 +127,20 @@ class MotionDepth:
             cur_c = cv2.resize(cur_c, (w_s, h_s), interpolation=cv2.INTER_AREA)
         else:
             cur_c = np.ascontiguousarray(cur_c)
-        warped = cv2.warpPerspective(prev, pp.hm, (w_s, h_s), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                     borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+        warped = cv2.warpPerspective(
+            prev, pp.hm, (w_s, h_s), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+        )
         flow = np.asarray(self.flow.calc(np.asarray(cur_c, np.uint8), np.asarray(warped, np.uint8), None))  # type: ignore[call-overload]
         if inner_box is None:
             inner = (0, 0, w_s, h_s)
         else:
             bx0, by0, bx1, by1 = inner_box
-            inner = (max(0, round((bx0 - cx0) / sx)), max(0, round((by0 - cy0) / sy)),
-                     min(w_s, round((bx1 - cx0) / sx)), min(h_s, round((by1 - cy0) / sy)))  # fmt: skip
+            inner = (
+                max(0, round((bx0 - cx0) / sx)),
+                max(0, round((by0 - cy0) / sy)),
+                min(w_s, round((bx1 - cx0) / sx)),
+                min(h_s, round((by1 - cy0) / sy)),
+            )
         flow = remove_ring_affine(flow, inner)
         hs = heights(pp, flow, prev.shape[:2], with_sensitivity=with_sensitivity, margin_px=margin_px)
         if margin_px > 0:  # the current frame's border too (DIS patches leave the image there)
@@ -149,5 +169,6 @@ class MotionDepth:
         plane, rms = fit_plane_ring(hs.height, valid, inner)
         depth = (plane - hs.height).astype(np.float32)
         depth[~valid] = 0.0
-        return DepthPatch(depth=depth, valid=valid, box=crop, scale=1.0 / px_per_cell, inner=inner, kind="metric",
-                          plane_rms=rms)  # fmt: skip
+        return DepthPatch(
+            depth=depth, valid=valid, box=crop, scale=1.0 / px_per_cell, inner=inner, kind="metric", plane_rms=rms
+        )

@@ -64,5 +64,6 @@ class OnnxDepth:
         crop = np.ascontiguousarray(d[y0:y1, x0:x1])
         if crop.size == 0:
             raise DepthError(f"ROI {box} is outside the frame")
-        return DepthPatch(depth=crop, valid=np.isfinite(crop), box=box, scale=1.0,
-                          inner=(0, 0, x1 - x0, y1 - y0), kind="relative")  # fmt: skip
+        return DepthPatch(
+            depth=crop, valid=np.isfinite(crop), box=box, scale=1.0, inner=(0, 0, x1 - x0, y1 - y0), kind="relative"
+        )

@@ -71,8 +71,9 @@ class DepthSource(Protocol):
     def patch(self, pair: FramePair, box: Box) -> DepthPatch: ...
 
 
-def robust_plane(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, iterations: int = 3,
-                 k_mad: float = 2.5) -> tuple[np.ndarray, float]:  # fmt: skip
+def robust_plane(
+    xs: np.ndarray, ys: np.ndarray, z: np.ndarray, iterations: int = 3, k_mad: float = 2.5
+) -> tuple[np.ndarray, float]:
     """(a, b, c) of z = a + b x + c y fitted with MAD rejection (3x3 normal equations), and the inliers' rms."""
     x, y, zz = xs.astype(np.float64), ys.astype(np.float64), z.astype(np.float64)
     keep = np.ones(zz.size, bool)
@@ -95,8 +96,9 @@ def robust_plane(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, iterations: int 
     return coef, rms
 
 
-def ring_sample(shape: tuple[int, int], inner: Box, valid: np.ndarray | None, max_cells: int = 3000
-                ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def ring_sample(
+    shape: tuple[int, int], inner: Box, valid: np.ndarray | None, max_cells: int = 3000
+) -> tuple[np.ndarray, np.ndarray]:
     """Row and column indices of (a regular subsample of) the valid cells outside ``inner`` (all valid cells
     when the ring is too small)."""
     h, w = shape

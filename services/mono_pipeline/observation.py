@@ -51,8 +51,7 @@ def predicted_outline(t: Track) -> np.ndarray:
 def inside(outline: np.ndarray, xy: tuple[float, float]) -> bool:
     if outline.shape[0] < 3:
         return False
-    return cv2.pointPolygonTest(outline.astype(np.float32).reshape(-1, 1, 2), (float(xy[0]), float(xy[1])),
-                                False) >= 0  # fmt: skip
+    return cv2.pointPolygonTest(outline.astype(np.float32).reshape(-1, 1, 2), (float(xy[0]), float(xy[1])), False) >= 0
 
 
 class TrackSet:
@@ -73,8 +72,13 @@ class TrackSet:
     def update(self, found: list[Measurement], stamp_ns: int) -> list[tuple[Track, Status]]:
         """Associate this frame's measurements; returns the tracks to publish now with their status."""
         pairs = sorted(
-            ((float(np.hypot(t.position_m[0] - m.position_m[0], t.position_m[1] - m.position_m[1])), ti, mi)
-             for ti, t in enumerate(self.tracks) for mi, m in enumerate(found)), key=lambda x: x[0])  # fmt: skip
+            (
+                (float(np.hypot(t.position_m[0] - m.position_m[0], t.position_m[1] - m.position_m[1])), ti, mi)
+                for ti, t in enumerate(self.tracks)
+                for mi, m in enumerate(found)
+            ),
+            key=lambda x: x[0],
+        )
         used_t: set[int] = set()
         used_m: set[int] = set()
         for t in self.tracks:
@@ -110,8 +114,11 @@ class TrackSet:
         out: list[tuple[Track, Status]] = []
         keep: list[Track] = []
         for t in self.tracks:
-            gone = t.position_m[0] < self.final_x_m or t.missed > self.max_missed or (
-                not self.confirmed(t) and t.missed >= TENTATIVE_MISSED)  # a spike is forgotten soon
+            gone = (
+                t.position_m[0] < self.final_x_m
+                or t.missed > self.max_missed
+                or (not self.confirmed(t) and t.missed >= TENTATIVE_MISSED)
+            )  # a spike is forgotten soon
             if gone:
                 if self.confirmed(t):
                     out.append((t, "final"))
@@ -141,8 +148,14 @@ class TrackSet:
         order = sorted(self.tracks, key=lambda t: -t.hits)
         kept: list[Track] = []
         for t in order:
-            twin = next((k for k in kept if inside(predicted_outline(k), t.position_m)
-                         and inside(predicted_outline(t), k.position_m)), None)  # fmt: skip
+            twin = next(
+                (
+                    k
+                    for k in kept
+                    if inside(predicted_outline(k), t.position_m) and inside(predicted_outline(t), k.position_m)
+                ),
+                None,
+            )
             if twin is None:
                 kept.append(t)
                 continue
@@ -160,21 +173,42 @@ class TrackSet:
         return out
 
 
-def to_observation(t: Track, status: Status, *, seq: int, source: str, clock: str, recv_mono_ns: int,
-                   method: str) -> Observation:  # fmt: skip
+def to_observation(
+    t: Track, status: Status, *, seq: int, source: str, clock: str, recv_mono_ns: int, method: str
+) -> Observation:
     m = t.best
     # where the track was at its newest frame (stamp_ns); the measures of its best frame
     pos = t.seen_position_m
     hits_conf = min(1.0, t.hits / 5.0)
     return Observation(
-        stamp_ns=t.newest_frame_stamp_ns, recv_mono_ns=recv_mono_ns, seq=seq, source=source, clock=clock,  # type: ignore[arg-type]
-        pipeline="mono", track_id=t.track_id, status=status, method=method,
-        position_m=(pos[0], pos[1], 0.0), position_sigma_m=0.05 + 0.02 * max(pos[0], 0.0),
-        outline_m=Array.from_numpy(m.outline_m.astype(np.float32) + np.array(pos, np.float32)
-                                   - np.array(m.position_m, np.float32)),
-        depth_kind=m.depth_kind, depth_max_m=m.depth_max_m, depth_mean_m=m.depth_mean_m, area_m2=m.area_m2,
-        volume_m3=m.volume_m3, length_m=m.length_m, width_m=m.width_m, severity_fhwa=m.severity_fhwa,
-        score=m.score, score_class=m.score_class, confidence=hits_conf, coverage=1.0,
-        evidence_jpeg=m.evidence_jpeg, wireframe_nodes=Array.from_numpy(m.nodes_px.astype(np.float32)),
-        wireframe_edges=Array.from_numpy(m.edges.astype(np.int32)), newest_frame_stamp_ns=t.newest_frame_stamp_ns,
-    )  # fmt: skip
+        stamp_ns=t.newest_frame_stamp_ns,
+        recv_mono_ns=recv_mono_ns,
+        seq=seq,
+        source=source,
+        clock=clock,  # type: ignore[arg-type]
+        pipeline="mono",
+        track_id=t.track_id,
+        status=status,
+        method=method,
+        position_m=(pos[0], pos[1], 0.0),
+        position_sigma_m=0.05 + 0.02 * max(pos[0], 0.0),
+        outline_m=Array.from_numpy(
+            m.outline_m.astype(np.float32) + np.array(pos, np.float32) - np.array(m.position_m, np.float32)
+        ),
+        depth_kind=m.depth_kind,
+        depth_max_m=m.depth_max_m,
+        depth_mean_m=m.depth_mean_m,
+        area_m2=m.area_m2,
+        volume_m3=m.volume_m3,
+        length_m=m.length_m,
+        width_m=m.width_m,
+        severity_fhwa=m.severity_fhwa,
+        score=m.score,
+        score_class=m.score_class,
+        confidence=hits_conf,
+        coverage=1.0,
+        evidence_jpeg=m.evidence_jpeg,
+        wireframe_nodes=Array.from_numpy(m.nodes_px.astype(np.float32)),
+        wireframe_edges=Array.from_numpy(m.edges.astype(np.int32)),
+        newest_frame_stamp_ns=t.newest_frame_stamp_ns,
+    )

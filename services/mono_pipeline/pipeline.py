@@ -56,10 +56,20 @@ class MonoPipeline:
         self.fps = cam_cfg.fps
         self.source = source if source is not None else make_source(cfg, self.cam)
         try:
-            self.band: BandSearch | None = BandSearch(self.cam, BandSettings(
-                cfg.candidate_near_m, cfg.candidate_far_m, cfg.candidate_half_width_m, cfg.candidate_scale,
-                cfg.candidate_min_depth_m, cfg.candidate_min_size_m, cfg.max_rois, min_z=cfg.candidate_min_z,
-                paint_dn=cfg.candidate_paint_dn))  # fmt: skip
+            self.band: BandSearch | None = BandSearch(
+                self.cam,
+                BandSettings(
+                    cfg.candidate_near_m,
+                    cfg.candidate_far_m,
+                    cfg.candidate_half_width_m,
+                    cfg.candidate_scale,
+                    cfg.candidate_min_depth_m,
+                    cfg.candidate_min_size_m,
+                    cfg.max_rois,
+                    min_z=cfg.candidate_min_z,
+                    paint_dn=cfg.candidate_paint_dn,
+                ),
+            )
         except DepthError:
             self.band = None
         bottom = self.cam.ground(np.array([cam_cfg.width / 2]), np.array([cam_cfg.height - 1.0]), 0.0)[0, 0]
@@ -130,8 +140,15 @@ class MonoPipeline:
         if not self.source.needs_earlier or pair.motion is not None:
             for box in rois:
                 try:
-                    m = analyse(self.source.patch(pair, box), self.cam, self.cfg, stamp_ns, pair.earlier_stamp_ns,
-                                box, bgr if bgr.ndim == 3 else None)  # fmt: skip
+                    m = analyse(
+                        self.source.patch(pair, box),
+                        self.cam,
+                        self.cfg,
+                        stamp_ns,
+                        pair.earlier_stamp_ns,
+                        box,
+                        bgr if bgr.ndim == 3 else None,
+                    )
                 except DepthError as exc:
                     res.errors.append(f"ROI {box}: {exc}")
                     continue
@@ -160,8 +177,9 @@ class MonoPipeline:
             uv = self.cam.project(np.column_stack([ol, np.zeros(len(ol))]))
             if not np.all(np.isfinite(uv)):
                 continue
-            b = clip_box((uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()), self.cam.width,
-                         self.cam.height)  # fmt: skip
+            b = clip_box(
+                (uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()), self.cam.width, self.cam.height
+            )
             if b is not None:
                 out.append((t.position_m[0], b))
         out.sort(key=lambda x: x[0])

@@ -67,8 +67,9 @@ def classify(score: float, eta1: float, eta2: float) -> str:
     return "severe"
 
 
-def severity(depth: np.ndarray, z: np.ndarray, region: np.ndarray, cfg: MonoConfig, *, metric: bool,
-             area_m2: float | None = None) -> Score:  # fmt: skip
+def severity(
+    depth: np.ndarray, z: np.ndarray, region: np.ndarray, cfg: MonoConfig, *, metric: bool, area_m2: float | None = None
+) -> Score:
     """The score of a region: ``depth`` in metres when ``metric`` (area_m2 then required), else Z is used."""
     if not region.any():
         return Score(0.0, classify(0.0, cfg.eta1, cfg.eta2), 0.0, 0.0, 0.0, 0.0)

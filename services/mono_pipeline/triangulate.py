@@ -60,8 +60,14 @@ class Heights:
     sensitivity: np.ndarray  # (h, w) float32 |d(earlier pixel)/dh| in px per metre (the parallax of 1 m)
 
 
-def heights(pp: PlaneParallax, flow: np.ndarray, earlier_shape: tuple[int, int], *,
-            with_sensitivity: bool = False, margin_px: float = 0.0) -> Heights:  # fmt: skip
+def heights(
+    pp: PlaneParallax,
+    flow: np.ndarray,
+    earlier_shape: tuple[int, int],
+    *,
+    with_sensitivity: bool = False,
+    margin_px: float = 0.0,
+) -> Heights:
     """Heights of every crop cell from the residual flow (h, w, 2) measured against the earlier frame warped
     onto the crop by ``pp.hm`` (``pp`` on cells: PlaneParallax.on_cells). Cells whose earlier pixel lies
     within ``margin_px`` of the earlier frame's border are not valid (the warp replicates the border there)."""

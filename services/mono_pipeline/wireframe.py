@@ -94,8 +94,9 @@ def wireframe_graph(b: np.ndarray, theta: np.ndarray, delta: float, alpha_rad: f
     return Wireframe(nodes, edges, theta[ys, xs].astype(np.float32))
 
 
-def build(depth: np.ndarray, valid: np.ndarray | None, lambda_sigma: float, delta: float,
-          alpha_deg: float) -> tuple[np.ndarray, np.ndarray, Wireframe]:  # fmt: skip
+def build(
+    depth: np.ndarray, valid: np.ndarray | None, lambda_sigma: float, delta: float, alpha_deg: float
+) -> tuple[np.ndarray, np.ndarray, Wireframe]:
     """(Z, B, W) of one ROI's depth map."""
     z = normalise(depth, valid)
     g, theta = gradient(z)

@@ -330,8 +330,7 @@ class TrackerEngine:
         for p in near:
             ke, kn, _ = self.pose.frame.to_enu(p.lat_deg, p.lon_deg)
             old = self.known.get(p.uuid)
-            fresh[p.uuid] = (_Known(p, ke, kn, old.in_view, old.alerted, old.passed_ns) if old
-                             else _Known(p, ke, kn))  # fmt: skip
+            fresh[p.uuid] = _Known(p, ke, kn, old.in_view, old.alerted, old.passed_ns) if old else _Known(p, ke, kn)
         self.known = fresh
         self._known_refreshed_ns, self._known_centre = self.now_ns, (e, n)
 

@@ -29,8 +29,10 @@ def test_ply_roundtrip(tmp_path: Path, binary: bool) -> None:
 
 def test_ply_big_endian_and_truncated(tmp_path: Path) -> None:
     f = tmp_path / "be.ply"
-    hdr = b"ply\nformat binary_big_endian 1.0\nelement vertex 3\nproperty double x\nproperty double y\n" \
-          b"property double z\nend_header\n"
+    hdr = (
+        b"ply\nformat binary_big_endian 1.0\nelement vertex 3\nproperty double x\nproperty double y\n"
+        b"property double z\nend_header\n"
+    )
     f.write_bytes(hdr + PTS.astype(">f8").tobytes())
     assert read_cloud(f).points == pytest.approx(PTS)
     f.write_bytes(hdr + PTS.astype(">f8").tobytes()[:-1])
@@ -94,8 +96,16 @@ def test_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and len(out["potholes"]) == 1
     p = out["potholes"][0]
-    for key in ("depth_max_m", "depth_mean_m", "area_m2", "volume_m3", "length_m", "width_m",
-                "severity_fhwa", "severity_astm"):
+    for key in (
+        "depth_max_m",
+        "depth_mean_m",
+        "area_m2",
+        "volume_m3",
+        "length_m",
+        "width_m",
+        "severity_fhwa",
+        "severity_astm",
+    ):
         assert key in p
     assert p["depth_max_m"] == pytest.approx(0.06, abs=1.5e-3)
     assert p["severity_fhwa"] == "high" and p["severity_astm"] == "H"

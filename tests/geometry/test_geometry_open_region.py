@@ -46,9 +46,13 @@ def test_measure_grid_area_with_and_without_opening() -> None:
     flat = Plane(normal=np.array([0.0, 0.0, 1.0]), offset=0.0)
     base = ProfileConfig(seed_depth_m=0.01, depth_threshold_m=0.005)
     plain = measure_grid(height, obs, step_m=step, plane=flat, config=base).potholes[0]
-    opened = measure_grid(height, obs, step_m=step, plane=flat,
-                          config=ProfileConfig(seed_depth_m=0.01, depth_threshold_m=0.005,
-                                               open_regions=True)).potholes[0]  # fmt: skip
+    opened = measure_grid(
+        height,
+        obs,
+        step_m=step,
+        plane=flat,
+        config=ProfileConfig(seed_depth_m=0.01, depth_threshold_m=0.005, open_regions=True),
+    ).potholes[0]
     disc_area = np.count_nonzero(_disc(n, 8.0, (30, 30))) * step * step
     assert plain.length_m > 1.1  # the groove drags the outline 0.85 m out
     assert abs(opened.area_m2 - disc_area) / disc_area < 0.1 and opened.length_m < 0.9

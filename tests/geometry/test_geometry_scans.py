@@ -70,6 +70,8 @@ def test_print_scan_table() -> None:
             f"{p.volume_hull_m3 * 1e6:9.2f} {(p.volume_hull_m3 - p.volume_m3) / p.volume_m3 * 100:+6.1f}"
         )
     print()
-    print(f"{'scan':12s} {'points':>7s} {'stepmm':>6s} {'dmax_mm':>8s} {'maxz':>6s} {'dmean_mm':>8s} {'area_mm2':>9s} "
-          f"{'L_mm':>6s} {'W_mm':>6s} {'Vgrid_cc':>9s} {'Vtri_cc':>9s} {'diff%':>6s} {'Vhull_cc':>9s} {'hull%':>6s}")
+    print(
+        f"{'scan':12s} {'points':>7s} {'stepmm':>6s} {'dmax_mm':>8s} {'maxz':>6s} {'dmean_mm':>8s} {'area_mm2':>9s} "
+        f"{'L_mm':>6s} {'W_mm':>6s} {'Vgrid_cc':>9s} {'Vtri_cc':>9s} {'diff%':>6s} {'Vhull_cc':>9s} {'hull%':>6s}"
+    )
     print("\n".join(rows))

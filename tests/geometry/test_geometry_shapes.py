@@ -31,8 +31,13 @@ SHAPES = [
 
 def _check(shape: Shape, noise: float, outliers: float, seed: int) -> float:
     pts, R = road_cloud(
-        [(shape, 0.1, -0.05)], noise=noise, outliers=outliers, tilt_deg=6, azimuth_deg=35,
-        offset=(2.0, -1.0, -1.7), seed=seed,
+        [(shape, 0.1, -0.05)],
+        noise=noise,
+        outliers=outliers,
+        tilt_deg=6,
+        azimuth_deg=35,
+        offset=(2.0, -1.0, -1.7),
+        seed=seed,
     )
     res = measure_cloud(pts, up=R[:, 2])
     assert len(res.potholes) == 1, res.reason

@@ -43,21 +43,40 @@ def main() -> int:
             while proc.running:
                 if a.hang_after is not None and time.monotonic() - t0 > a.hang_after:
                     time.sleep(3600)  # stuck: no more progress, no more watchdog pings
-                speed.put(VehicleSpeed(stamp_ns=time.time_ns(), recv_mono_ns=time.monotonic_ns(), seq=seq,
-                                       source=proc.name, speed_mps=seq * 0.5, yaw_rate_rps=0.01))
+                speed.put(
+                    VehicleSpeed(
+                        stamp_ns=time.time_ns(),
+                        recv_mono_ns=time.monotonic_ns(),
+                        seq=seq,
+                        source=proc.name,
+                        speed_mps=seq * 0.5,
+                        yaw_rate_rps=0.01,
+                    )
+                )
                 if a.frame_bytes:
                     h = a.frame_bytes // (640 * 3)
                     img = np.full((h, 640, 3), seq % 256, dtype=np.uint8)
-                    frame.put(CameraFrame(stamp_ns=time.time_ns(), recv_mono_ns=time.monotonic_ns(), seq=seq,
-                                          source=proc.name, width=640, height=h, encoding="bgr8",
-                                          image=Array.from_numpy(img)))
+                    frame.put(
+                        CameraFrame(
+                            stamp_ns=time.time_ns(),
+                            recv_mono_ns=time.monotonic_ns(),
+                            seq=seq,
+                            source=proc.name,
+                            width=640,
+                            height=h,
+                            encoding="bgr8",
+                            image=Array.from_numpy(img),
+                        )
+                    )
                 proc.health.output("speed")
                 seq += 1
                 proc.progress()
                 proc.wait(a.period)
         elif a.role == "sub":
-            subs = [bus.subscribe(keys.vehicle_speed(v, "test"), VehicleSpeed),
-                    bus.subscribe(keys.camera_frame(v, "test"), CameraFrame, latest=True)]
+            subs = [
+                bus.subscribe(keys.vehicle_speed(v, "test"), VehicleSpeed),
+                bus.subscribe(keys.camera_frame(v, "test"), CameraFrame, latest=True),
+            ]
             while proc.running:
                 for s in subs:
                     for item in s.drain():
@@ -65,8 +84,9 @@ def main() -> int:
                         row = {"type": type(m).__name__, "seq": m.seq}
                         if isinstance(m, CameraFrame):
                             img = m.image.to_numpy()
-                            row.update(nbytes=m.image.nbytes, uniform=bool((img == img.flat[0]).all()),
-                                       value=int(img.flat[0]))
+                            row.update(
+                                nbytes=m.image.nbytes, uniform=bool((img == img.flat[0]).all()), value=int(img.flat[0])
+                            )
                         else:
                             row["speed"] = m.speed_mps
                         sys.stdout.write(json.dumps(row) + "\n")

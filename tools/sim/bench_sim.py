@@ -35,8 +35,14 @@ def _world() -> tuple[Scenario, Config, Surface, Trajectory]:
 
 def _report(name: str, what: str, period_s: float, fn: object, repeat: int) -> BenchReport:
     st = measure(fn, repeat=repeat, warmup=1)  # type: ignore[arg-type]
-    return BenchReport(name=name, what=what, measured=st, baseline_name=f"real time ({period_s:g} s simulated)",
-                       baseline=constant(period_s), figures={"sim_s_per_wall_s": period_s / st.median})  # fmt: skip
+    return BenchReport(
+        name=name,
+        what=what,
+        measured=st,
+        baseline_name=f"real time ({period_s:g} s simulated)",
+        baseline=constant(period_s),
+        figures={"sim_s_per_wall_s": period_s / st.median},
+    )
 
 
 @register("sim.lidar_sweep")
@@ -45,8 +51,13 @@ def bench_lidar() -> BenchReport:
     sim = LidarSim(surf, traj, cfg.lidar["roof"], sc.seed)
     first = 1800 * 60  # 6 s in: potholes in view
     n = 1800  # one 10 Hz rotation of a VLP-32C
-    return _report("sim.lidar_sweep", "ray-cast one VLP-32C rotation (57.6k rays) with noise, default scenario",
-                   n * sim.model.sequence_us * 1e-6, lambda: sim.firings(first, n), 5)  # fmt: skip
+    return _report(
+        "sim.lidar_sweep",
+        "ray-cast one VLP-32C rotation (57.6k rays) with noise, default scenario",
+        n * sim.model.sequence_us * 1e-6,
+        lambda: sim.firings(first, n),
+        5,
+    )
 
 
 @register("sim.camera_frame")
@@ -59,8 +70,9 @@ def bench_camera() -> BenchReport:
         cam.render(k[0])
         k[0] += 1
 
-    return _report("sim.camera_frame", "render one 1280x720 frame, default scenario", 1 / cfg.camera["front"].fps,
-                   one, 5)  # fmt: skip
+    return _report(
+        "sim.camera_frame", "render one 1280x720 frame, default scenario", 1 / cfg.camera["front"].fps, one, 5
+    )
 
 
 @register("sim.camera_drive")
@@ -81,24 +93,37 @@ def bench_camera_drive() -> BenchReport:
     st = stats(samples)
     period = 1 / cfg.camera["front"].fps
     mean = float(sum(samples) / len(samples))
-    return BenchReport(name="sim.camera_drive", what=f"render every 23rd frame of the default drive ({len(frames)})",
-                       measured=st, baseline_name=f"real time ({period:g} s simulated)", baseline=constant(period),
-                       figures={"mean_s": mean, "sim_s_per_wall_s": period / mean,
-                                "drive_camera_s": mean * cam.n_frames()})  # fmt: skip
+    return BenchReport(
+        name="sim.camera_drive",
+        what=f"render every 23rd frame of the default drive ({len(frames)})",
+        measured=st,
+        baseline_name=f"real time ({period:g} s simulated)",
+        baseline=constant(period),
+        figures={"mean_s": mean, "sim_s_per_wall_s": period / mean, "drive_camera_s": mean * cam.n_frames()},
+    )
 
 
 @register("sim.gnss_drive")
 def bench_gnss() -> BenchReport:
     sc, cfg, _surf, traj = _world()
     a = Anchor(sc.origin_lat_deg, sc.origin_lon_deg)
-    return _report("sim.gnss_drive", "NMEA RMC/GGA/VTG/GST of the whole default drive", traj.duration_s,
-                   lambda: gnss.render(traj, a, cfg.gnss["main"].antenna.xyz_m, sc.start, sc.seed), 3)  # fmt: skip
+    return _report(
+        "sim.gnss_drive",
+        "NMEA RMC/GGA/VTG/GST of the whole default drive",
+        traj.duration_s,
+        lambda: gnss.render(traj, a, cfg.gnss["main"].antenna.xyz_m, sc.start, sc.seed),
+        3,
+    )
 
 
 @register("sim.can_drive")
 def bench_can() -> BenchReport:
     _sc, cfg, _surf, traj = _world()
     c = cfg.can["vehicle"]
-    return _report("sim.can_drive", "Toyota SPEED/WHEEL_SPEEDS/KINEMATICS candump of the whole default drive",
-                   traj.duration_s, lambda: sim_can.candump(sim_can.frames(traj, c.protocol, c.dbc), 0.0),
-                   3)  # fmt: skip
+    return _report(
+        "sim.can_drive",
+        "Toyota SPEED/WHEEL_SPEEDS/KINEMATICS candump of the whole default drive",
+        traj.duration_s,
+        lambda: sim_can.candump(sim_can.frames(traj, c.protocol, c.dbc), 0.0),
+        3,
+    )

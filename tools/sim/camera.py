@@ -114,8 +114,9 @@ class CameraSim:
     def n_frames(self) -> int:
         return int(self.traj.duration_s * self.cfg.fps)
 
-    def _component(self, m: np.ndarray, w: np.ndarray, rows: slice = slice(None), cols: slice = slice(None)
-                   ) -> np.ndarray:  # fmt: skip
+    def _component(
+        self, m: np.ndarray, w: np.ndarray, rows: slice = slice(None), cols: slice = slice(None)
+    ) -> np.ndarray:
         """float32 w . (m @ [1, -xo, -yo]) for a block of pixels (an outer sum of a column and a row)."""
         q = m.T @ w
         col = (q[0] - q[2] * self.yo[rows]).astype(np.float32)
@@ -129,8 +130,18 @@ class CameraSim:
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         return d @ m.T
 
-    def _plane(self, m: np.ndarray, o: np.ndarray, s0: float, oa: float, ob: float, tan: np.ndarray,
-               nrm: np.ndarray, rows: slice, cols: slice) -> np.ndarray:  # fmt: skip
+    def _plane(
+        self,
+        m: np.ndarray,
+        o: np.ndarray,
+        s0: float,
+        oa: float,
+        ob: float,
+        tan: np.ndarray,
+        nrm: np.ndarray,
+        rows: slice,
+        cols: slice,
+    ) -> np.ndarray:
         """float32 ray parameter of the intact road's hit for a block (huge where the ray misses)."""
         spec = self.surface.road.spec
         g, cs = spec.grade, spec.cross_slope
@@ -177,8 +188,17 @@ class CameraSim:
         self._features(view)
         return view
 
-    def _plane_cols(self, m: np.ndarray, o: np.ndarray, s0: float, oa: float, ob: float, tan: np.ndarray,
-                    nrm: np.ndarray, cols: np.ndarray) -> np.ndarray:  # fmt: skip
+    def _plane_cols(
+        self,
+        m: np.ndarray,
+        o: np.ndarray,
+        s0: float,
+        oa: float,
+        ob: float,
+        tan: np.ndarray,
+        nrm: np.ndarray,
+        cols: np.ndarray,
+    ) -> np.ndarray:
         xo = self.xo
         try:
             self.xo = xo[cols]
@@ -186,8 +206,9 @@ class CameraSim:
         finally:
             self.xo = xo
 
-    def _block_xy(self, v: _View, rect: tuple[int, int, int, int], x0: float, y0: float
-                  ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    def _block_xy(
+        self, v: _View, rect: tuple[int, int, int, int], x0: float, y0: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """float32 world (x - x0, y - y0) of the hits in a pixel block."""
         u0, u1, r0, r1 = rect
         rows, cols = slice(r0, r1), slice(u0, u1)
@@ -204,8 +225,10 @@ class CameraSim:
         if isinstance(f, Distractor) and f.spec.height_m > 0:
             # the ray meets it up to its height before the road: pad by the ray's run per rise
             rows, cols = slice(r0, r1), slice(u0, u1)
-            run = np.hypot(self._component(v.m, np.array([1.0, 0.0, 0.0]), rows, cols),
-                           self._component(v.m, np.array([0.0, 1.0, 0.0]), rows, cols))  # fmt: skip
+            run = np.hypot(
+                self._component(v.m, np.array([1.0, 0.0, 0.0]), rows, cols),
+                self._component(v.m, np.array([0.0, 1.0, 0.0]), rows, cols),
+            )
             rise = np.maximum(-self._component(v.m, np.array([0.0, 0.0, 1.0]), rows, cols), np.float32(1e-4))
             pad = pad + np.float32(1.25 * (f.spec.height_m + 0.01)) * run / rise
         fp = _footprint(f)
@@ -224,8 +247,10 @@ class CameraSim:
         surf = v.surf
         feats: list[Pothole | Distractor] = [*surf.potholes, *surf.distractors]
         rects = [self._rect(v, f) for f in feats]
-        cands = [self._candidates(v, f, r) if r is not None else np.zeros(0, np.intp) for f, r in zip(feats, rects,
-                 strict=True)]  # fmt: skip
+        cands = [
+            self._candidates(v, f, r) if r is not None else np.zeros(0, np.intp)
+            for f, r in zip(feats, rects, strict=True)
+        ]
         if not any(c.size for c in cands):
             return
         heights = [i for i, f in enumerate(feats) if isinstance(f, Pothole) or f.spec.height_m != 0.0]
@@ -282,9 +307,17 @@ class CameraSim:
         for i in range(0, pix.size, CHUNK):  # chunks: temporaries that stay in the cache
             px = pix[i : i + CHUNK]
             d = self._rays(px, v.m)
-            res = cast_rays(v.surf, np.broadcast_to(v.o, (px.size, 3)).copy(), d, hf, roughness=False,
-                            max_range=MAX_RANGE_M, march_step_m=MARCH_STEP_M, march_max=MARCH_MAX,
-                            fixed_point_steps=FIXED_POINT_STEPS)  # fmt: skip
+            res = cast_rays(
+                v.surf,
+                np.broadcast_to(v.o, (px.size, 3)).copy(),
+                d,
+                hf,
+                roughness=False,
+                max_range=MAX_RANGE_M,
+                march_step_m=MARCH_STEP_M,
+                march_max=MARCH_MAX,
+                fixed_point_steps=FIXED_POINT_STEPS,
+            )
             hit = np.isfinite(res.r)
             lam[px[hit]] = (res.r[hit] / self.norm.reshape(-1)[px[hit]]).astype(np.float32)
             sel = np.flatnonzero(res.marched & hit)
@@ -311,8 +344,16 @@ class CameraSim:
         d = (d / norm[:, None]) @ v.m.T
         o = np.broadcast_to(v.o, d.shape).copy()
         plane = cast_rays(v.surf, o, d, [], roughness=False).r
-        res = cast_rays(v.surf, o, d, hf, roughness=False, march_step_m=MARCH_STEP_M, march_max=MARCH_MAX,
-                        fixed_point_steps=FIXED_POINT_STEPS)  # fmt: skip
+        res = cast_rays(
+            v.surf,
+            o,
+            d,
+            hf,
+            roughness=False,
+            march_step_m=MARCH_STEP_M,
+            march_max=MARCH_MAX,
+            fixed_point_steps=FIXED_POINT_STEPS,
+        )
         dlam = np.where(np.isfinite(res.r) & np.isfinite(plane), (res.r - plane) / norm, 0.0)
         shade = np.ones(uu.size)
         sel = np.flatnonzero(res.marched & np.isfinite(res.r))
@@ -330,8 +371,12 @@ class CameraSim:
         factor[pix] = val[:, 1]
         moved = (dlam != 0).reshape(nv, nu)
         rng = (dlam * norm).reshape(nv, nu)
-        corners = [(slice(0, -1), slice(0, -1)), (slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1)),
-                   (slice(1, None), slice(1, None))]  # fmt: skip
+        corners = [
+            (slice(0, -1), slice(0, -1)),
+            (slice(0, -1), slice(1, None)),
+            (slice(1, None), slice(0, -1)),
+            (slice(1, None), slice(1, None)),
+        ]
         m = [moved[c] for c in corners]
         r = [rng[c] for c in corners]
         spread = np.maximum.reduce(r) - np.minimum.reduce(r)
@@ -376,8 +421,14 @@ class CameraSim:
         t = -(f.cx - v.cx) * v.sn + (f.cy - v.cy) * v.c
         zb = float(v.surf.road.base_height_st(np.asarray(v.s0 + a), np.asarray(t)))
         slack = BOX_MARGIN_M + 0.03 * b  # grade and crown across the box
-        corners = np.array([[f.cx + sx * b, f.cy + sy * b, zb + z] for sx in (-1, 1) for sy in (-1, 1)
-                            for z in (lo - slack, hi + slack)])  # fmt: skip
+        corners = np.array(
+            [
+                [f.cx + sx * b, f.cy + sy * b, zb + z]
+                for sx in (-1, 1)
+                for sy in (-1, 1)
+                for z in (lo - slack, hi + slack)
+            ]
+        )
         pc = (corners - v.o) @ v.m
         near = 0.05
         front = pc[:, 0] >= near
@@ -418,8 +469,9 @@ class CameraSim:
         dz = (np.stack([np.ones(pix.size), -self.xo[pix % w], -self.yo[pix // w]], axis=1) @ v.m.T)[:, 2]
         return x, y, v.o[2] + lam * dz, pix
 
-    def _albedo(self, v: _View, t: np.ndarray, s_at: Callable[[np.ndarray], np.ndarray]
-                ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    def _albedo(
+        self, v: _View, t: np.ndarray, s_at: Callable[[np.ndarray], np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """float32 albedo of the intact road (Surface.road_albedo of road.paint, the same comparisons) and the
         paint mask, for a block of t; s_at(flat indices) gives s where needed (the centre line's dashes)."""
         road = v.surf.road
@@ -468,8 +520,9 @@ class CameraSim:
 
         def s_at(i: np.ndarray) -> np.ndarray:
             r, c = i // w + top, i % w
-            return np.float32(v.s0 + rel @ tan) + lam_flat[i] * (q[0] - q[1] * self.xo[c] - q[2] * self.yo[r]
-                                                                ).astype(np.float32)  # fmt: skip
+            return np.float32(v.s0 + rel @ tan) + lam_flat[i] * (q[0] - q[1] * self.xo[c] - q[2] * self.yo[r]).astype(
+                np.float32
+            )
 
         alb, _ = self._albedo(v, t, s_at)
         gray = np.empty((h, w), np.float32)
@@ -504,14 +557,16 @@ class CameraSim:
             plane = road_u8.copy()
             cv2.copyTo(self.sky[k % 4][ch], sky, plane)
             if water_pix.size and WATER_TINT_BGR[ch]:
-                plane.reshape(-1)[water_pix] = np.clip(flat[water_pix] + WATER_TINT_BGR[ch] + 0.5, 0, 255
-                                                       ).astype(np.uint8)  # fmt: skip
+                plane.reshape(-1)[water_pix] = np.clip(flat[water_pix] + WATER_TINT_BGR[ch] + 0.5, 0, 255).astype(
+                    np.uint8
+                )
             chans.append(plane)
         return cv2.merge(chans)
 
 
-def render_video(surface: Surface, traj: Trajectory, cfg: CameraConfig, path: Path, seed: int,
-                 limit: int | None = None) -> int:  # fmt: skip
+def render_video(
+    surface: Surface, traj: Trajectory, cfg: CameraConfig, path: Path, seed: int, limit: int | None = None
+) -> int:
     """Write the video and its sidecar; returns the number of frames."""
     cam = CameraSim(surface, traj, cfg, seed)
     n = cam.n_frames() if limit is None else min(limit, cam.n_frames())

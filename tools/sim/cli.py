@@ -31,8 +31,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
     p.add_argument("--no-camera", action="store_true", help="do not start the camera driver's playback")
     p.add_argument("--ready-file", default=None, help="touch this file once every interface is up")
-    p.add_argument("--device-wait", type=float, default=10.0,
-                   help="seconds to wait for the CAN driver to open its channel before the drive starts")  # fmt: skip
+    p.add_argument(
+        "--device-wait",
+        type=float,
+        default=10.0,
+        help="seconds to wait for the CAN driver to open its channel before the drive starts",
+    )
 
 
 def _config(args: argparse.Namespace) -> Config:
@@ -65,10 +69,19 @@ def run(args: argparse.Namespace) -> int:
             return 2
         sensors = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
         m = render(sc, cfg, Path(args.out), sensors, args.camera_frames)
-        print(f"{args.out}: {m['duration_s']:.1f} s drive, {len(sc.potholes)} potholes, "
-              f"{len(sc.distractors)} distractors; files: {', '.join(m['files'].values())}")  # fmt: skip
+        print(
+            f"{args.out}: {m['duration_s']:.1f} s drive, {len(sc.potholes)} potholes, "
+            f"{len(sc.distractors)} distractors; files: {', '.join(m['files'].values())}"
+        )
         return 0
     from tools.sim.play import play
 
-    return play(cfg, Path(args.drive), args.rate, camera=not args.no_camera, ready_file=args.ready_file,
-                config_path=args.config, device_wait_s=args.device_wait)  # fmt: skip
+    return play(
+        cfg,
+        Path(args.drive),
+        args.rate,
+        camera=not args.no_camera,
+        ready_file=args.ready_file,
+        config_path=args.config,
+        device_wait_s=args.device_wait,
+    )

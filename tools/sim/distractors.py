@@ -15,10 +15,26 @@ import numpy as np
 from tools.sim.road import Road
 from tools.sim.scenario import DistractorSpec
 
-ALBEDO = {"manhole": 0.55, "patch": 0.72, "speed_hump": 1.15, "drain": 0.3, "joint": 0.45, "crack": 0.35,
-          "rut": 0.9, "shadow": 0.4}  # fmt: skip
-INTENSITY = {"manhole": 90.0, "patch": 14.0, "speed_hump": 30.0, "drain": 60.0, "joint": 12.0, "crack": 10.0,
-             "rut": 20.0, "shadow": 22.0}  # fmt: skip
+ALBEDO = {
+    "manhole": 0.55,
+    "patch": 0.72,
+    "speed_hump": 1.15,
+    "drain": 0.3,
+    "joint": 0.45,
+    "crack": 0.35,
+    "rut": 0.9,
+    "shadow": 0.4,
+}
+INTENSITY = {
+    "manhole": 90.0,
+    "patch": 14.0,
+    "speed_hump": 30.0,
+    "drain": 60.0,
+    "joint": 12.0,
+    "crack": 10.0,
+    "rut": 20.0,
+    "shadow": 22.0,
+}
 
 
 @dataclass(frozen=True)

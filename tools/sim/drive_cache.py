@@ -14,8 +14,23 @@ from tools.sim.scenario import Scenario
 
 _SIM_DIR = Path(__file__).resolve().parent
 # the modules whose code decides the rendered bytes (not the player, the matcher, the evaluation...)
-RENDER_MODULES = ("scenario", "geo", "road", "potholes", "distractors", "surface", "vehicle", "raycast", "lidar",
-                  "pcap", "camera", "gnss", "can", "truth", "render")  # fmt: skip
+RENDER_MODULES = (
+    "scenario",
+    "geo",
+    "road",
+    "potholes",
+    "distractors",
+    "surface",
+    "vehicle",
+    "raycast",
+    "lidar",
+    "pcap",
+    "camera",
+    "gnss",
+    "can",
+    "truth",
+    "render",
+)
 
 
 def cache_root() -> Path:

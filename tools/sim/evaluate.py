@@ -49,8 +49,9 @@ def _signed_pct(found: Any, true: float) -> float | None:
     return (float(found) - true) / true * 100.0
 
 
-def pothole_rows(tr: dict[str, Any], found: list[dict[str, Any]], res: matcher.MatchResult,
-                 **context: Any) -> list[dict[str, Any]]:  # fmt: skip
+def pothole_rows(
+    tr: dict[str, Any], found: list[dict[str, Any]], res: matcher.MatchResult, **context: Any
+) -> list[dict[str, Any]]:
     """One row per true pothole: its truth, what was found for it (None when missed), signed errors
     (found - true; % of the truth). ``context`` (speed_mph, seed, pipeline, ...) is copied into every row."""
     pairs = {p.truth_id: p for p in res.pairs}
@@ -127,8 +128,9 @@ def score_rank_agreement(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def spearman_ci(a: list[float], b: list[float], resamples: int = 1000, seed: int = 0,
-                level: float = 0.95) -> list[float] | None:  # fmt: skip
+def spearman_ci(
+    a: list[float], b: list[float], resamples: int = 1000, seed: int = 0, level: float = 0.95
+) -> list[float] | None:
     """Percentile bootstrap interval of Spearman's rho over the pairs (None with fewer than 5 pairs)."""
     if len(a) < 5:
         return None
@@ -184,10 +186,14 @@ def size_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def goal_class_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The brief's goal class (truth.in_goal_class), all of it, dry and water-filled (a LiDAR sees the water's
     surface, a camera its reflection: the depth under water is not measured): :func:`rows_summary` of each."""
-    goal = [r for r in rows if r.get("diameter_m") is not None
-            and truth.in_goal_class(r["diameter_m"], r["depth_true_m"])]  # fmt: skip
-    return {"goal class": rows_summary(goal), "dry": rows_summary([r for r in goal if not r["water_filled"]]),
-            "water-filled": rows_summary([r for r in goal if r["water_filled"]])}  # fmt: skip
+    goal = [
+        r for r in rows if r.get("diameter_m") is not None and truth.in_goal_class(r["diameter_m"], r["depth_true_m"])
+    ]
+    return {
+        "goal class": rows_summary(goal),
+        "dry": rows_summary([r for r in goal if not r["water_filled"]]),
+        "water-filled": rows_summary([r for r in goal if r["water_filled"]]),
+    }
 
 
 def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
@@ -210,8 +216,14 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
             render_s = time.monotonic() - t0
             run = run_system(drive, work / "runs" / drive.name, args.config, rate=args.rate)
             tr = truth.read(drive / "truth.json")
-            entry: dict[str, Any] = {"speed_mph": speed, "seed": seed, "folder": str(drive), "cached": cached,
-                                     "render_s": round(render_s, 2), **run.info}  # fmt: skip
+            entry: dict[str, Any] = {
+                "speed_mph": speed,
+                "seed": seed,
+                "folder": str(drive),
+                "cached": cached,
+                "render_s": round(render_s, 2),
+                **run.info,
+            }
             for p in pipelines:
                 found = run.found.get(p)
                 if found is None:
@@ -229,8 +241,14 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
                         items = placed_by_truth(sc, run.messages, p, float(run.info["wall_start_s"]), pose)
                         placed.setdefault(p, []).append(matcher.match(tr, items))
             drives.append(entry)
-            log.info("drive %s at %g mph: render %.1f s (cached %s), play %.1f s", drive.name, speed, render_s,
-                     cached, run.info.get("play_s", 0.0))  # fmt: skip
+            log.info(
+                "drive %s at %g mph: render %.1f s (cached %s), play %.1f s",
+                drive.name,
+                speed,
+                render_s,
+                cached,
+                run.info.get("play_s", 0.0),
+            )
     figures = {p: (matcher.summarise(results[p]) if ran[p] else None) for p in pipelines}
     for p, fig in figures.items():
         if fig is not None:

@@ -75,8 +75,14 @@ def errors(n: int, seed: int) -> np.ndarray:
     return bias + rng.normal(0, WHITE_SIGMA_M, (n, 2))
 
 
-def render(traj: Trajectory, anchor: Anchor, antenna_xyz: tuple[float, float, float], start: dt.datetime,
-           seed: int, outages: tuple[tuple[float, float], ...] = ()) -> tuple[str, np.ndarray]:  # fmt: skip
+def render(
+    traj: Trajectory,
+    anchor: Anchor,
+    antenna_xyz: tuple[float, float, float],
+    start: dt.datetime,
+    seed: int,
+    outages: tuple[tuple[float, float], ...] = (),
+) -> tuple[str, np.ndarray]:
     """(the NMEA text, (N, 3) array of t, reported lat, reported lon)."""
     times = epoch_times(traj.duration_s)
     truth = antenna_track(traj, antenna_xyz, times)

@@ -39,8 +39,15 @@ class Packet:
 
 
 class LidarSim:
-    def __init__(self, surface: Surface, traj: Trajectory, cfg: LidarConfig, seed: int, noise: bool = True,
-                 start_us_past_hour: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        surface: Surface,
+        traj: Trajectory,
+        cfg: LidarConfig,
+        seed: int,
+        noise: bool = True,
+        start_us_past_hour: int = 0,
+    ) -> None:
         self.surface = surface
         self.traj = traj
         self.cfg = cfg
@@ -71,8 +78,9 @@ class LidarSim:
         az = np.mod(360.0 * ROTATION_HZ * t, 360.0)
         rate = 360.0 * ROTATION_HZ * 1e-6  # degrees per microsecond
         a = np.radians(az[:, None] + rate * self._laser_us[None, :] + self._az_off[None, :])
-        d_s = np.stack([self._cos_el * np.cos(a), -self._cos_el * np.sin(a), np.broadcast_to(self._sin_el, a.shape)],
-                       axis=-1)  # fmt: skip
+        d_s = np.stack(
+            [self._cos_el * np.cos(a), -self._cos_el * np.sin(a), np.broadcast_to(self._sin_el, a.shape)], axis=-1
+        )
         pose = self.traj.pose(t)
         r_body = pose.rotation()  # (F, 3, 3)
         r_sensor = r_body @ self.r_ext
@@ -81,8 +89,9 @@ class LidarSim:
         o_w = np.broadcast_to(origin[:, None, :], d_w.shape)
         xm, ym = float(pose.x.mean()), float(pose.y.mean())
         near = self._features_near(xm, ym)
-        rng_true = _cast(self.surface, o_w.reshape(-1, 3), d_w.reshape(-1, 3), near,
-                         self.cfg.max_range_m + 0.5).reshape(a.shape)  # fmt: skip
+        rng_true = _cast(
+            self.surface, o_w.reshape(-1, 3), d_w.reshape(-1, 3), near, self.cfg.max_range_m + 0.5
+        ).reshape(a.shape)
         hit = o_w + rng_true[..., None] * d_w
         rng_m = rng_true.copy()
         flat = hit.reshape(-1, 3)

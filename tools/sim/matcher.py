@@ -175,19 +175,21 @@ def match(truth: dict[str, Any], found: list[dict[str, Any]], gate_m: float = GA
         f, p = found[i], pots[j]
         depth = f.get("depth_max_m")
         sev = f.get("severity_fhwa", "<absent>")
-        res.pairs.append(Pair(
-            truth_id=str(p["id"]),
-            size_class=str(p.get("size_class", "all")),
-            position_err_m=float(np.hypot(*(f_xy[i] - t_xy[j]))),
-            depth_err_m=float(depth) - p["depth_max_m"] if isinstance(depth, int | float) else None,
-            depth_true_m=float(p["depth_max_m"]),
-            area_err_pct=_pct(f.get("area_m2"), p["area_m2"]),
-            volume_err_pct=_pct(f.get("volume_m3"), p["volume_m3"]),
-            severity_agrees=None if sev == "<absent>" else sev == p.get("severity_fhwa"),
-            iou=float(ious[i, j]) if f_poly[i] is not None else None,
-            found_index=i,
-            shape_iou=shape_iou(fpoly, t_poly[j]) if (fpoly := f_poly[i]) is not None else None,
-        ))  # fmt: skip
+        res.pairs.append(
+            Pair(
+                truth_id=str(p["id"]),
+                size_class=str(p.get("size_class", "all")),
+                position_err_m=float(np.hypot(*(f_xy[i] - t_xy[j]))),
+                depth_err_m=float(depth) - p["depth_max_m"] if isinstance(depth, int | float) else None,
+                depth_true_m=float(p["depth_max_m"]),
+                area_err_pct=_pct(f.get("area_m2"), p["area_m2"]),
+                volume_err_pct=_pct(f.get("volume_m3"), p["volume_m3"]),
+                severity_agrees=None if sev == "<absent>" else sev == p.get("severity_fhwa"),
+                iou=float(ious[i, j]) if f_poly[i] is not None else None,
+                found_index=i,
+                shape_iou=shape_iou(fpoly, t_poly[j]) if (fpoly := f_poly[i]) is not None else None,
+            )
+        )
     for i in range(len(found)):
         if i in paired_f:
             continue

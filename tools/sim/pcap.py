@@ -17,8 +17,14 @@ BROADCAST_MAC = b"\xff" * 6
 def frame(payload: bytes, port: int) -> bytes:
     udp = dpkt.udp.UDP(sport=port, dport=port, data=payload)
     udp.ulen = len(udp)
-    ip = dpkt.ip.IP(src=socket.inet_aton(SENSOR_IP), dst=socket.inet_aton(BROADCAST_IP), p=dpkt.ip.IP_PROTO_UDP,
-                    ttl=64, id=0, data=udp)  # fmt: skip
+    ip = dpkt.ip.IP(
+        src=socket.inet_aton(SENSOR_IP),
+        dst=socket.inet_aton(BROADCAST_IP),
+        p=dpkt.ip.IP_PROTO_UDP,
+        ttl=64,
+        id=0,
+        data=udp,
+    )
     ip.len = len(ip)
     eth = dpkt.ethernet.Ethernet(dst=BROADCAST_MAC, src=SENSOR_MAC, type=dpkt.ethernet.ETH_TYPE_IP, data=ip)
     return bytes(eth)

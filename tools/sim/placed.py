@@ -58,8 +58,9 @@ class TruePose:
         return c * dx + s * dy, -s * dx + c * dy
 
 
-def placed_by_truth(sc: Scenario, messages: Iterable[Message], pipeline: str, wall_start_s: float,
-                    pose: TruePose | None = None) -> list[dict[str, Any]]:  # fmt: skip
+def placed_by_truth(
+    sc: Scenario, messages: Iterable[Message], pipeline: str, wall_start_s: float, pose: TruePose | None = None
+) -> list[dict[str, Any]]:
     """The matcher's found list of ``pipeline``'s final observations, each placed at its stamp by the true pose.
     A track published final more than once counts by its last final."""
     tp = pose or TruePose.of(sc)
@@ -71,10 +72,18 @@ def placed_by_truth(sc: Scenario, messages: Iterable[Message], pipeline: str, wa
     for o in last.values():
         t = o.stamp_ns / 1e9 - wall_start_s
         centre = tp.latlon(t, np.array([[o.position_m[0], o.position_m[1]]]))[0]
-        item: dict[str, Any] = {"id": f"{pipeline}-{o.track_id}", "lat": float(centre[0]), "lon": float(centre[1]),
-                                "depth_max_m": o.depth_max_m if o.depth_kind == "metric" else None,
-                                "area_m2": o.area_m2, "volume_m3": o.volume_m3, "severity_fhwa": o.severity_fhwa,
-                                "score": o.score, "confidence": o.confidence, "coverage": o.coverage}  # fmt: skip
+        item: dict[str, Any] = {
+            "id": f"{pipeline}-{o.track_id}",
+            "lat": float(centre[0]),
+            "lon": float(centre[1]),
+            "depth_max_m": o.depth_max_m if o.depth_kind == "metric" else None,
+            "area_m2": o.area_m2,
+            "volume_m3": o.volume_m3,
+            "severity_fhwa": o.severity_fhwa,
+            "score": o.score,
+            "confidence": o.confidence,
+            "coverage": o.coverage,
+        }
         ol = o.outline_m.to_numpy()
         if ol.shape[0] >= 3:
             item["outline"] = tp.latlon(t, ol.astype(np.float64)).tolist()

@@ -99,8 +99,15 @@ def _wait_for_devices(adapter: FakeSlcanAdapter | None, gps_link: PtyLink | None
         time.sleep(max(0.0, GPS_SETTLE_S - (time.monotonic() - t0)))
 
 
-def play(cfg: Config, drive: Path, rate: float = 1.0, camera: bool = True, ready_file: str | None = None,
-         config_path: str | None = None, device_wait_s: float = DEVICE_WAIT_S) -> int:  # fmt: skip
+def play(
+    cfg: Config,
+    drive: Path,
+    rate: float = 1.0,
+    camera: bool = True,
+    ready_file: str | None = None,
+    config_path: str | None = None,
+    device_wait_s: float = DEVICE_WAIT_S,
+) -> int:
     try:
         manifest = json.loads((drive / "drive.json").read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -161,8 +168,13 @@ def play(cfg: Config, drive: Path, rate: float = 1.0, camera: bool = True, ready
         cam_proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)  # stdout is data
     if ready_file:
         Path(ready_file).touch()
-    log.info("playing %s (%.1f s at rate %g), device times rebased by %+.3f s", drive, manifest["duration_s"],
-             rate, offset_us / 1e6)  # fmt: skip
+    log.info(
+        "playing %s (%.1f s at rate %g), device times rebased by %+.3f s",
+        drive,
+        manifest["duration_s"],
+        rate,
+        offset_us / 1e6,
+    )
     sent = {"udp": 0, "nmea": 0, "can": 0}
     pending_can: list[can.Message] = []
     try:

@@ -55,15 +55,30 @@ def _finite(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _scatter_found_true(plt: Any, rows: list[dict[str, Any]], true_key: str, found_key: str, scale: float,
-                        unit: str, title: str, out: Path, log_axes: bool) -> None:  # fmt: skip
+def _scatter_found_true(
+    plt: Any,
+    rows: list[dict[str, Any]],
+    true_key: str,
+    found_key: str,
+    scale: float,
+    unit: str,
+    title: str,
+    out: Path,
+    log_axes: bool,
+) -> None:
     fig, ax = plt.subplots(figsize=(6, 5.5), dpi=110)
     hi = 0.0
     lo = math.inf
     for p in _pipelines(rows):
-        pts = [(r[true_key] * scale, r[found_key] * scale) for r in rows
-               if r["pipeline"] == p and r["matched"] and _finite(r.get(found_key)) and _finite(r.get(true_key))
-               and (not log_axes or (r[found_key] > 0 and r[true_key] > 0))]  # fmt: skip
+        pts = [
+            (r[true_key] * scale, r[found_key] * scale)
+            for r in rows
+            if r["pipeline"] == p
+            and r["matched"]
+            and _finite(r.get(found_key))
+            and _finite(r.get(true_key))
+            and (not log_axes or (r[found_key] > 0 and r[true_key] > 0))
+        ]
         if not pts:
             continue
         xs, ys = zip(*pts, strict=True)
@@ -127,14 +142,24 @@ def _error_vs_speed(plt: Any, rows: list[dict[str, Any]], out: Path) -> None:
         for ax, key in ((axes[1], "depth_err_pct"), (axes[2], "volume_err_pct")):
             data, pos = [], []
             for s in speeds:
-                v = [abs(r[key]) for r in rows if r["pipeline"] == p and float(r["speed_mph"]) == s
-                     and r["matched"] and _finite(r.get(key))]  # fmt: skip
+                v = [
+                    abs(r[key])
+                    for r in rows
+                    if r["pipeline"] == p and float(r["speed_mph"]) == s and r["matched"] and _finite(r.get(key))
+                ]
                 if v:
                     data.append(v)
                     pos.append(s + off)
             if data:
-                bp = ax.boxplot(data, positions=pos, widths=width * 0.9, showfliers=True, patch_artist=True,
-                                manage_ticks=False, medianprops={"color": "k"})  # fmt: skip
+                bp = ax.boxplot(
+                    data,
+                    positions=pos,
+                    widths=width * 0.9,
+                    showfliers=True,
+                    patch_artist=True,
+                    manage_ticks=False,
+                    medianprops={"color": "k"},
+                )
                 for box in bp["boxes"]:
                     box.set_facecolor(COLOURS.get(p, "grey"))
                     box.set_alpha(0.5)
@@ -168,8 +193,11 @@ def _error_vs_size(plt: Any, rows: list[dict[str, Any]], out: Path) -> None:
     pipes = _pipelines(rows)
     for p in pipes:
         for ax, key in ((axes[0], "depth_err_pct"), (axes[1], "volume_err_pct")):
-            pts = [(float(r["diameter_m"]), float(r[key])) for r in rows if r["pipeline"] == p and r["matched"]
-                   and _finite(r.get(key)) and _finite(r.get("diameter_m"))]  # fmt: skip
+            pts = [
+                (float(r["diameter_m"]), float(r[key]))
+                for r in rows
+                if r["pipeline"] == p and r["matched"] and _finite(r.get(key)) and _finite(r.get("diameter_m"))
+            ]
             if pts:
                 xs, ys = zip(*pts, strict=True)
                 ax.scatter(xs, ys, s=14, alpha=0.7, color=COLOURS.get(p), label=p)
@@ -190,8 +218,9 @@ def _error_vs_size(plt: Any, rows: list[dict[str, Any]], out: Path) -> None:
             rec.append(m / len(sel))
             err_lo.append(m / len(sel) - a)
             err_hi.append(b - m / len(sel))
-        axes[2].bar(bar_x, rec, width=width * 0.95, yerr=[err_lo, err_hi], capsize=3, color=COLOURS.get(p), alpha=0.8,
-                    label=p)  # fmt: skip
+        axes[2].bar(
+            bar_x, rec, width=width * 0.95, yerr=[err_lo, err_hi], capsize=3, color=COLOURS.get(p), alpha=0.8, label=p
+        )
     for ax, what in ((axes[0], "depth error (% of true max depth)"), (axes[1], "volume error (% of true volume)")):
         ax.axhline(0, color="k", lw=0.8)
         for lo, _, _ in SIZE_CLASSES[1:]:

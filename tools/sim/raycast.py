@@ -174,11 +174,13 @@ def cast_rays(
         sm = np.flatnonzero(smooth)
         mr = np.flatnonzero(~smooth)
         if mr.size:
-            rr[mi[mr]] = _march(surface, fr, oo, dd, mi[mr], (lo[mr], _subset(groups, mr, mi.size), hi[mr]),
-                                march_step_m, march_max)  # fmt: skip
+            rr[mi[mr]] = _march(
+                surface, fr, oo, dd, mi[mr], (lo[mr], _subset(groups, mr, mi.size), hi[mr]), march_step_m, march_max
+            )
         if sm.size:
-            rr[mi[sm]] = _fixed_point(surface, fr, oo, dd, mi[sm], rb, desc, _subset(groups, sm, mi.size),
-                                      fixed_point_steps)  # fmt: skip
+            rr[mi[sm]] = _fixed_point(
+                surface, fr, oo, dd, mi[sm], rb, desc, _subset(groups, sm, mi.size), fixed_point_steps
+            )
     okx = np.flatnonzero(ok)
     in_ok = np.full(idx.size, -1, dtype=np.intp)
     in_ok[okx] = np.arange(okx.size)
@@ -197,12 +199,22 @@ def cast_rays(
 Bounds = tuple[np.ndarray, Groups, np.ndarray, np.ndarray]
 
 
-def _candidates(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, rb: np.ndarray, desc: np.ndarray,
-                ok: np.ndarray, feats: list) -> tuple[np.ndarray, Bounds]:  # fmt: skip
+def _candidates(
+    surface: Surface,
+    fr: _Frame,
+    oo: np.ndarray,
+    dd: np.ndarray,
+    rb: np.ndarray,
+    desc: np.ndarray,
+    ok: np.ndarray,
+    feats: list,
+) -> tuple[np.ndarray, Bounds]:
     """The rays that may meet a feature (indices), their [lo, hi] march ranges, per-feature groups (indices
     among those rays) and whether every feature a ray passes is smooth enough for fixed-point steps there."""
     empty: tuple[np.ndarray, Bounds] = (
-        np.zeros(0, dtype=np.intp), (np.zeros(0), [], np.zeros(0), np.zeros(0, dtype=bool)))  # fmt: skip
+        np.zeros(0, dtype=np.intp),
+        (np.zeros(0), [], np.zeros(0), np.zeros(0, dtype=bool)),
+    )
     oki = np.flatnonzero(ok)
     if not feats or oki.size == 0:
         return empty
@@ -294,8 +306,17 @@ def _subset(groups: Groups, sub: np.ndarray, n: int) -> Groups:
     return out
 
 
-def _fixed_point(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, fi: np.ndarray, rb: np.ndarray,
-                 desc: np.ndarray, groups: Groups, steps: int) -> np.ndarray:  # fmt: skip
+def _fixed_point(
+    surface: Surface,
+    fr: _Frame,
+    oo: np.ndarray,
+    dd: np.ndarray,
+    fi: np.ndarray,
+    rb: np.ndarray,
+    desc: np.ndarray,
+    groups: Groups,
+    steps: int,
+) -> np.ndarray:
     """Newton-like steps from the plane hit on a smooth feature (its slope along the ray well below the descent)."""
     o, d, de = oo[fi], dd[fi], desc[fi]
     r = rb[fi].copy()
@@ -305,8 +326,16 @@ def _fixed_point(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, f
     return r
 
 
-def _march(surface: Surface, fr: _Frame, oo: np.ndarray, dd: np.ndarray, mi: np.ndarray,
-           bounds: tuple[np.ndarray, Groups, np.ndarray], step_m: float, k_max: int) -> np.ndarray:  # fmt: skip
+def _march(
+    surface: Surface,
+    fr: _Frame,
+    oo: np.ndarray,
+    dd: np.ndarray,
+    mi: np.ndarray,
+    bounds: tuple[np.ndarray, Groups, np.ndarray],
+    step_m: float,
+    k_max: int,
+) -> np.ndarray:
     lo, groups, hi = bounds
     o, d = oo[mi], dd[mi]
     horiz = np.hypot(d[:, 0], d[:, 1])

@@ -35,8 +35,14 @@ log = logging.getLogger("tools.sim.render")
 SENSORS = ("truth", "gnss", "can", "lidar", "camera")
 
 
-def _camera(sc: Scenario, cam_cfg: CameraConfig, path: Path, limit: int | None, surface: Surface | None = None,
-            traj: Trajectory | None = None) -> tuple[int, float]:  # fmt: skip
+def _camera(
+    sc: Scenario,
+    cam_cfg: CameraConfig,
+    path: Path,
+    limit: int | None,
+    surface: Surface | None = None,
+    traj: Trajectory | None = None,
+) -> tuple[int, float]:
     """Render the camera video (in the worker process: rebuilding the surface and trajectory). (frames, seconds)."""
     import cv2
 
@@ -51,8 +57,14 @@ def _camera(sc: Scenario, cam_cfg: CameraConfig, path: Path, limit: int | None, 
     return frames, time.perf_counter() - t0
 
 
-def render(sc: Scenario, cfg: Config, out: Path, sensors: tuple[str, ...] = SENSORS,
-           camera_frames: int | None = None, parallel: bool | None = None) -> dict[str, Any]:  # fmt: skip
+def render(
+    sc: Scenario,
+    cfg: Config,
+    out: Path,
+    sensors: tuple[str, ...] = SENSORS,
+    camera_frames: int | None = None,
+    parallel: bool | None = None,
+) -> dict[str, Any]:
     """Render the drive into out (emptied first). Returns the manifest (also in drive.json).
 
     parallel: the camera in a second process (default: when there are two or more CPUs)."""
@@ -76,8 +88,14 @@ def render(sc: Scenario, cfg: Config, out: Path, sensors: tuple[str, ...] = SENS
             pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _render(sc: Scenario, cfg: Config, out: Path, sensors: tuple[str, ...], camera_frames: int | None,
-            cam_job: Future[tuple[int, float]] | None) -> dict[str, Any]:  # fmt: skip
+def _render(
+    sc: Scenario,
+    cfg: Config,
+    out: Path,
+    sensors: tuple[str, ...],
+    camera_frames: int | None,
+    cam_job: Future[tuple[int, float]] | None,
+) -> dict[str, Any]:
     surface = Surface(sc)
     traj = Trajectory(surface, sc.vehicle, sc.seed)
     anchor = Anchor(sc.origin_lat_deg, sc.origin_lon_deg)

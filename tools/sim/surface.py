@@ -30,8 +30,9 @@ def pothole_depression(p: Pothole, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     sqrt(b^2 u^2 + a^2 v^2) / (a b pert) with pert = 1 + sum c_k Re(z^k e^(i phi_k)). Points off the bounding
     circle are 0 without evaluating it."""
     if x.size > CHUNK:  # temporaries that stay in the cache
-        return np.concatenate([pothole_depression(p, x[i : i + CHUNK], y[i : i + CHUNK])
-                               for i in range(0, x.size, CHUNK)])  # fmt: skip
+        return np.concatenate(
+            [pothole_depression(p, x[i : i + CHUNK], y[i : i + CHUNK]) for i in range(0, x.size, CHUNK)]
+        )
     assert WALL_POWER == 6.0  # rho^6 below
     dx, dy = x - p.cx, y - p.cy
     c, sn = math.cos(p.yaw), math.sin(p.yaw)
@@ -75,8 +76,9 @@ class Surface:
         self.potholes = [Pothole.build(p, self.road) for p in scenario.potholes]
         self.distractors = [Distractor.build(d, self.road) for d in scenario.distractors]
         self.max_raise_m = max([0.0] + [d.spec.height_m for d in self.distractors]) + 0.01
-        self.max_depth_m = max([0.0] + [p.spec.depth_m for p in self.potholes]
-                               + [-d.spec.height_m for d in self.distractors]) + 0.01  # fmt: skip
+        self.max_depth_m = (
+            max([0.0] + [p.spec.depth_m for p in self.potholes] + [-d.spec.height_m for d in self.distractors]) + 0.01
+        )
 
     def around(self, x: float, y: float, radius_m: float) -> Surface:
         """The same surface with only the features within radius_m of (x, y) (cheaper to evaluate there)."""
@@ -85,8 +87,9 @@ class Surface:
         sub.distractors = [d for d in self.distractors if math.hypot(d.cx - x, d.cy - y) < radius_m + d.bound_m]
         return sub
 
-    def _near(self, feats: list[Pothole] | list[Distractor], x: np.ndarray, y: np.ndarray,
-              pad: float = 0.0) -> list[tuple[Pothole | Distractor, np.ndarray]]:  # fmt: skip
+    def _near(
+        self, feats: list[Pothole] | list[Distractor], x: np.ndarray, y: np.ndarray, pad: float = 0.0
+    ) -> list[tuple[Pothole | Distractor, np.ndarray]]:
         out: list[tuple[Pothole | Distractor, np.ndarray]] = []
         if x.size == 0:
             return out
@@ -181,8 +184,13 @@ class Surface:
         c, sn = np.cos(road.psi[j]), np.sin(road.psi[j])
         return road.s[j] + dx * c + dy * sn, -dx * sn + dy * c
 
-    def appearance(self, x: np.ndarray, y: np.ndarray, st: tuple[np.ndarray, np.ndarray] | None = None,
-                   groups: Groups | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    def appearance(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        st: tuple[np.ndarray, np.ndarray] | None = None,
+        groups: Groups | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(albedo factor, LiDAR intensity, water mask) of surface points (flattened); st: their (s, t) if known;
         groups: (feature, indices) candidates as for feature_height (all features, not only those with a height)."""
         x = np.ravel(np.asarray(x, dtype=np.float64))

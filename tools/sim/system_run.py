@@ -98,12 +98,18 @@ class RunResult:
 def _processes(cfg: Config) -> list[tuple[str, list[str]]]:
     """(process name, pothole argv) for everything this checkout can run for this vehicle, in start order."""
     out: list[tuple[str, list[str]]] = []
-    for kind, table, module in (("velodyne", cfg.lidar, "drivers.velodyne"), ("gps", cfg.gnss, "drivers.gps"),
-                                ("can", cfg.can, "drivers.can")):  # fmt: skip
+    for kind, table, module in (
+        ("velodyne", cfg.lidar, "drivers.velodyne"),
+        ("gps", cfg.gnss, "drivers.gps"),
+        ("can", cfg.can, "drivers.can"),
+    ):
         if module_exists(module):
             out += [(f"driver-{kind}-{n}", ["driver", kind, "--name", n]) for n in table]
-    for service, enabled in (("detector", cfg.detector.enabled), ("fusion", cfg.fusion.enabled),
-                             ("mono", cfg.mono.enabled)):  # fmt: skip
+    for service, enabled in (
+        ("detector", cfg.detector.enabled),
+        ("fusion", cfg.fusion.enabled),
+        ("mono", cfg.mono.enabled),
+    ):
         if enabled and module_exists(f"services.{service}"):
             out.append((f"service-{service}", ["service", service]))
     if module_exists("services.tracker"):
@@ -160,8 +166,13 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
             t0 = time.monotonic()
             with (logs / "sim-play.log").open("wb") as f:
                 cmd = [sys.executable, "-m", "edge", "sim", "play", str(drive), "--rate", str(rate)]
-                play = subprocess.run([*cmd, "--config", str(config)], stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.PIPE, stderr=f, timeout=900)  # fmt: skip
+                play = subprocess.run(
+                    [*cmd, "--config", str(config)],
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE,
+                    stderr=f,
+                    timeout=900,
+                )
             info["play_rc"] = play.returncode
             info["play_s"] = round(time.monotonic() - t0, 2)
             try:
@@ -183,8 +194,9 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
         messages = recorder.stop()
     bus_record.save(messages, folder / "bus.rec")
     info["processes"] = [p.name for p in procs]
-    info["recorded"] = {t: sum(1 for m in messages if type(m).__name__ == t)
-                        for t in ("GnssFix", "VehicleSpeed", "Observation")}  # fmt: skip
+    info["recorded"] = {
+        t: sum(1 for m in messages if type(m).__name__ == t) for t in ("GnssFix", "VehicleSpeed", "Observation")
+    }
     found: dict[str, list[dict[str, Any]] | None] = {}
     observed = {m.pipeline for m in messages if type(m).__name__ == "Observation"}  # type: ignore[attr-defined]
     for pipeline in ("fusion", "mono"):

@@ -105,9 +105,19 @@ def build(surface: Surface) -> dict[str, Any]:
     for d in surface.distractors:
         lat, lon = anchor.to_latlon(d.cx, d.cy)
         s = d.spec
-        dis.append({"id": s.id, "kind": s.kind, "lat": round(float(lat), 9), "lon": round(float(lon), 9),
-                    "s_m": s.s_m, "t_m": s.t_m, "length_m": s.length_m, "width_m": s.width_m,
-                    "height_m": s.height_m})  # fmt: skip
+        dis.append(
+            {
+                "id": s.id,
+                "kind": s.kind,
+                "lat": round(float(lat), 9),
+                "lon": round(float(lon), 9),
+                "s_m": s.s_m,
+                "t_m": s.t_m,
+                "length_m": s.length_m,
+                "width_m": s.width_m,
+                "height_m": s.height_m,
+            }
+        )
     return {
         "version": 1,
         "scenario": sc.name,

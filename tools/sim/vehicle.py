@@ -146,5 +146,15 @@ class Trajectory:
         def lerp(a: np.ndarray) -> np.ndarray:
             return a[i] * (1 - w) + a[i + 1] * w
 
-        return Poses(tt, lerp(self.x), lerp(self.y), lerp(self.z), lerp(self.yaw), lerp(self.pitch),
-                     lerp(self.roll), lerp(self.speed), lerp(self.yaw_rate), lerp(self.s))  # fmt: skip
+        return Poses(
+            tt,
+            lerp(self.x),
+            lerp(self.y),
+            lerp(self.z),
+            lerp(self.yaw),
+            lerp(self.pitch),
+            lerp(self.roll),
+            lerp(self.speed),
+            lerp(self.yaw_rate),
+            lerp(self.s),
+        )

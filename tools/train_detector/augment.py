@@ -51,8 +51,13 @@ def _clip_filter(boxes: np.ndarray, before: np.ndarray, size: int, min_side: flo
 
 
 def random_affine(
-    image: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, out_size: int, scale: tuple[float, float],
-    translate: float, centre: tuple[float, float] | None = None,
+    image: np.ndarray,
+    boxes: np.ndarray,
+    rng: np.random.Generator,
+    out_size: int,
+    scale: tuple[float, float],
+    translate: float,
+    centre: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Scale by a random factor about ``centre`` (default: the image centre), shift randomly, crop to out_size."""
     h, w = image.shape[:2]

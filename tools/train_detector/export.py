@@ -21,7 +21,12 @@ def export_onnx(net: Any, path: Path, input_size: int, opset: int = 17) -> Path:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tracer's notes on the fixed anchor grid (fixed input size)
         torch.onnx.export(
-            wrapper, (dummy,), str(path), input_names=["images"], output_names=["output0"], opset_version=opset,
+            wrapper,
+            (dummy,),
+            str(path),
+            input_names=["images"],
+            output_names=["output0"],
+            opset_version=opset,
             dynamo=False,
         )
     return path

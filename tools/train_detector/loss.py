@@ -30,8 +30,15 @@ def giou_pairwise(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def assign(
-    pred_boxes: torch.Tensor, pred_scores: torch.Tensor, anchors: torch.Tensor, gt: torch.Tensor,
-    gt_cls: torch.Tensor, nc: int, topk: int = 10, alpha: float = 0.5, beta: float = 6.0,
+    pred_boxes: torch.Tensor,
+    pred_scores: torch.Tensor,
+    anchors: torch.Tensor,
+    gt: torch.Tensor,
+    gt_cls: torch.Tensor,
+    nc: int,
+    topk: int = 10,
+    alpha: float = 0.5,
+    beta: float = 6.0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One image. pred_boxes [N, 4], pred_scores [N, nc] (probabilities), gt [M, 4] -> (fg mask [N],
     target boxes [N, 4], target scores [N, nc])."""
@@ -39,8 +46,10 @@ def assign(
     if gt.shape[0] == 0:
         return (torch.zeros(n, dtype=torch.bool), torch.zeros(n, 4), torch.zeros(n, nc))
     in_box = (
-        (anchors[None, :, 0] > gt[:, None, 0]) & (anchors[None, :, 0] < gt[:, None, 2])
-        & (anchors[None, :, 1] > gt[:, None, 1]) & (anchors[None, :, 1] < gt[:, None, 3])
+        (anchors[None, :, 0] > gt[:, None, 0])
+        & (anchors[None, :, 0] < gt[:, None, 2])
+        & (anchors[None, :, 1] > gt[:, None, 1])
+        & (anchors[None, :, 1] < gt[:, None, 3])
     )
     iou = box_iou(gt, pred_boxes).clamp(min=0)
     score = pred_scores[:, gt_cls].T  # [M, N]
@@ -68,8 +77,12 @@ def assign(
 
 
 def detection_loss(
-    ltrb: torch.Tensor, logits: torch.Tensor, anchors: torch.Tensor, targets: list[tuple[torch.Tensor, torch.Tensor]],
-    box_gain: float, cls_gain: float,
+    ltrb: torch.Tensor,
+    logits: torch.Tensor,
+    anchors: torch.Tensor,
+    targets: list[tuple[torch.Tensor, torch.Tensor]],
+    box_gain: float,
+    cls_gain: float,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """ltrb [B, N, 4] pixel distances, logits [B, N, nc]; targets per image (xyxy [M, 4], classes [M])."""
     from tools.train_detector.model import ltrb_to_xyxy

@@ -40,9 +40,7 @@ def prepare_splits(cfg: dict[str, Any]) -> dict[str, list[Sample]]:
     if not samples:
         raise SystemExit(f"no images found under {root} for sets {cfg['sets']}")
     groups = group_duplicates(samples, root, cfg["split"]["max_hash_bits"])
-    parts = split_by_group(
-        samples, groups, cfg["seed"], cfg["split"]["test_fraction"], cfg["split"]["valid_fraction"]
-    )
+    parts = split_by_group(samples, groups, cfg["seed"], cfg["split"]["test_fraction"], cfg["split"]["valid_fraction"])
     ngroups = len(set(groups))
     note = (
         f"de-duplicated group split of {', '.join(cfg['sets'])} (paths relative to the data root)\n"
@@ -51,9 +49,7 @@ def prepare_splits(cfg: dict[str, Any]) -> dict[str, list[Sample]]:
     )
     for name, items in parts.items():
         write_split(resolve(cfg["splits_dir"]) / f"{name}.txt", items, f"{name}: {len(items)} images\n{note}")
-    log.info(
-        "split: %d images, %d groups -> %s", len(samples), ngroups, {k: len(v) for k, v in parts.items()}
-    )
+    log.info("split: %d images, %d groups -> %s", len(samples), ngroups, {k: len(v) for k, v in parts.items()})
     return parts
 
 
@@ -122,15 +118,17 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
         (no_decay if p.ndim <= 1 or name.endswith(".bias") else decay).append(p)
     opt = torch.optim.AdamW(
         [{"params": decay, "weight_decay": t_cfg["weight_decay"]}, {"params": no_decay, "weight_decay": 0.0}],
-        lr=t_cfg["lr"], betas=(0.9, 0.999),
+        lr=t_cfg["lr"],
+        betas=(0.9, 0.999),
     )
     epochs = int(t_cfg["epochs"])
     batch = int(t_cfg["batch"])
     steps_per_epoch = max(1, math.ceil(len(data) / batch))
     max_s = float(t_cfg["max_minutes"]) * 60.0
     out_dir.mkdir(parents=True, exist_ok=True)
-    log.info("model: %d parameters; %d training images, %d steps/epoch", count_parameters(net), len(data),
-             steps_per_epoch)
+    log.info(
+        "model: %d parameters; %d training images, %d steps/epoch", count_parameters(net), len(data), steps_per_epoch
+    )
     t0 = time.monotonic()
     updates = 0
     stopped_by = "epochs"
@@ -191,7 +189,12 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
         elapsed = time.monotonic() - t0
         log.info(
             "epoch %d/%d: box %.4f cls %.4f lr %.5f mosaic %s, %.1f min",
-            epoch + 1, epochs, sums["box"] / steps_per_epoch, sums["cls"] / steps_per_epoch, lr, use_mosaic,
+            epoch + 1,
+            epochs,
+            sums["box"] / steps_per_epoch,
+            sums["cls"] / steps_per_epoch,
+            lr,
+            use_mosaic,
             elapsed / 60,
         )
         torch.save({"ema": ema.state_dict(), "epoch": epoch + 1}, out_dir / "last.pt")
@@ -204,8 +207,14 @@ def train(cfg: dict[str, Any], out_dir: Path, samples: list[Sample], max_images:
     export_onnx(ema, onnx_path, size)
     (out_dir / "train_summary.json").write_text(
         json.dumps(
-            {"stopped_by": stopped_by, "minutes": round((time.monotonic() - t0) / 60, 2), "updates": updates,
-             "images": len(data), "parameters": count_parameters(net), "seed": cfg["seed"]},
+            {
+                "stopped_by": stopped_by,
+                "minutes": round((time.monotonic() - t0) / 60, 2),
+                "updates": updates,
+                "images": len(data),
+                "parameters": count_parameters(net),
+                "seed": cfg["seed"],
+            },
             indent=2,
         )
     )
