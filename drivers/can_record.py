@@ -41,8 +41,9 @@ class CandumpRecorder:
         return sorted(self.dir.glob(f"can-{self.name}-*.log"))
 
     def _open(self) -> can.CanutilsLogWriter:
-        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-        path = self.dir / f"can-{self.name}-{stamp}-{time.time_ns() % 1_000_000_000:09d}.log"
+        now_ns = time.time_ns()  # one reading for both parts: names sort in the order the files were opened
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(now_ns // 1_000_000_000))
+        path = self.dir / f"can-{self.name}-{stamp}-{now_ns % 1_000_000_000:09d}.log"
         self._path = path
         self._writer = can.CanutilsLogWriter(path, channel=self.channel)
         log.info("recording to %s", path)
