@@ -16,6 +16,7 @@ import logging
 import select
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from drivers.pcap_record import PcapRecorder
@@ -31,11 +32,12 @@ from drivers.velodyne_decode import (
 )
 from drivers.velodyne_models import DATA_PACKET_BYTES, MODEL_OF_PRODUCT_BYTE, PRODUCT_BYTE, ReturnMode
 from edge import keys
-from edge.bus import Bus, Publication
+from edge.bus import Bus
 from edge.config import Config
 from edge.config.schema import LidarConfig
 from edge.health import HealthTracker
 from edge.messages import Array, Clock, LidarPosition, LidarScan
+from edge.processes import process_name
 from edge.runtime import Process, run_process
 
 log = logging.getLogger("drivers.velodyne")
@@ -78,10 +80,30 @@ class Counters:
     warned: set[str] = field(default_factory=set)
 
 
-class VelodyneDriver:
-    """The driver's state and its packet handlers (sockets are owned by :func:`work`)."""
+ScanOut = Callable[[LidarScan], None]
+PositionOut = Callable[[LidarPosition], None]
 
-    def __init__(self, name: str, lidar: LidarConfig, process: str, health: HealthTracker, bus: Bus | None) -> None:
+
+def bus_outputs(bus: Bus, name: str) -> tuple[ScanOut, PositionOut]:
+    """Where the driver's messages go on the bus: scans latest-wins, positions reliable."""
+    scan_pub = bus.publisher(keys.lidar_scan(bus.vehicle, name), LidarScan, latest=True)
+    pos_pub = bus.publisher(keys.lidar_position(bus.vehicle, name), LidarPosition, latest=False)
+    return scan_pub.put, pos_pub.put
+
+
+class VelodyneDriver:
+    """The driver's state and its packet handlers (sockets are owned by :func:`work`); every completed scan goes
+    to ``send_scan`` and every position message to ``send_position``."""
+
+    def __init__(
+        self,
+        name: str,
+        lidar: LidarConfig,
+        process: str,
+        health: HealthTracker,
+        send_scan: ScanOut,
+        send_position: PositionOut,
+    ) -> None:
         self.name = name
         self.lidar = lidar
         self.process = process
@@ -97,15 +119,11 @@ class VelodyneDriver:
         self.rmc: tuple[int, int] | None = None  # (GPRMC UTC ns, host wall ns at receipt)
         self.last_position_pub = 0.0
         self.last_data_mono = 0.0
-        self.scan_pub: Publication[LidarScan] | None = None
-        self.pos_pub: Publication[LidarPosition] | None = None
-        if bus is not None:
-            self.scan_pub = bus.publisher(keys.lidar_scan(bus.vehicle, name), LidarScan, latest=True)
-            self.pos_pub = bus.publisher(keys.lidar_position(bus.vehicle, name), LidarPosition, latest=False)
+        self.send_scan = send_scan
+        self.send_position = send_position
         self.scan_seq = 0
         self.pos_seq = 0
         self.recorder = PcapRecorder(lidar.record, process) if lidar.record is not None else None
-        self.published: list[LidarScan] = []  # only filled when there is no bus (in-process benchmarks)
 
     # -- data packets -----------------------------------------------------------------------------------
     def _accept_source(self, ip: str) -> bool:
@@ -209,10 +227,7 @@ class VelodyneDriver:
         self.c.scans += 1
         self.c.scan_packets = carry  # the packet that completed this rotation also starts the next
         self.c.scan_gaps = 0
-        if self.scan_pub is not None:
-            self.scan_pub.put(msg)
-        else:
-            self.published.append(msg)
+        self.send_scan(msg)
         self.health.output("scans")
 
     # -- position packets --------------------------------------------------------------------------------
@@ -248,8 +263,7 @@ class VelodyneDriver:
                 device_time_us=pos.toh_us,
             )
             self.pos_seq += 1
-            if self.pos_pub is not None:
-                self.pos_pub.put(msg)
+            self.send_position(msg)
             self.health.output("positions")
 
     def close(self) -> None:
@@ -294,8 +308,7 @@ def receive_once(drv: VelodyneDriver, data_sock: socket.socket, pos_sock: socket
 
 
 def work(proc: Process, name: str, lidar: LidarConfig) -> None:
-    bus = proc.require_bus()
-    drv = VelodyneDriver(name, lidar, proc.name, proc.health, bus)
+    drv = VelodyneDriver(name, lidar, proc.name, proc.health, *bus_outputs(proc.require_bus(), name))
     try:
         data_sock = open_udp(lidar.host, lidar.data_port, lidar.rcvbuf_bytes)
         pos_sock = open_udp(lidar.host, lidar.position_port, max(lidar.rcvbuf_bytes // 16, 65536))
@@ -338,7 +351,7 @@ def work(proc: Process, name: str, lidar: LidarConfig) -> None:
 def run(cfg: Config, name: str, args: argparse.Namespace) -> int:
     lidar = cfg.lidar[name]
     return run_process(
-        f"driver-velodyne-{name}",
+        process_name("velodyne", name),
         cfg,
         lambda proc: work(proc, name, lidar),
         log_level=getattr(args, "log_level", "INFO"),

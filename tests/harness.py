@@ -17,22 +17,7 @@ import tomli_w
 
 from edge.bus import Bus, Received, Subscription
 from edge.config import load_config, shipped_config_path
-
-_HANDED_OUT: set[tuple[int, int]] = set()
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A free local port of this kind, never one this test session handed out before: the kernel may give the
-    same ephemeral port to two consecutive binds once the first socket is closed (two processes then share an
-    endpoint and the config check rightly refuses it)."""
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, kind) as s:
-            s.bind(("127.0.0.1", 0))
-            port = int(s.getsockname()[1])
-        if (kind, port) not in _HANDED_OUT:
-            _HANDED_OUT.add((kind, port))
-            return port
-    raise RuntimeError("no fresh free port in 100 tries")
+from tools.net import free_port
 
 
 def make_config(

@@ -106,7 +106,7 @@ def eval_result(speeds: tuple[float, ...] = (30.0, 50.0), mono_ran: bool = False
 
 def bench_result() -> dict[str, Any]:
     """A bench --json result in the registry's format: three benchmarks, one failed, one the system CPU."""
-    from edge.bench.registry import BenchReport, constant, stats
+    from tools.bench.registry import BenchReport, constant, stats
 
     frame = BenchReport("mono.service_frame", "one frame", stats([0.030, 0.031, 0.050]), "budget", constant(0.0667))
     cpu = BenchReport(

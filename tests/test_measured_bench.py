@@ -50,7 +50,7 @@ def test_bench_json_selection_and_metadata() -> None:
 
 
 def test_non_finite_figures_become_null() -> None:
-    from edge.cli.cmd_bench import _finite
+    from tools.bench.cli import _finite
 
     row = {"ratio": float("inf"), "figures": {"a": [1.0, float("nan")], "b": (2, -float("inf"))}, "n": 3}
     assert _finite(row) == {"ratio": None, "figures": {"a": [1.0, None], "b": [2, None]}, "n": 3}

@@ -1,4 +1,4 @@
-"""edge/bench/system_cpu.py: CPU time of real child processes from /proc."""
+"""tools/bench/system_cpu.py: CPU time of real child processes from /proc."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from edge.bench import system_cpu
-from edge.bench.system_cpu import CpuSampler, Track, cpu_between, parse_stat, process_label, window_pct
+from tools.bench import system_cpu
+from tools.bench.system_cpu import CpuSampler, Track, cpu_between, parse_stat, process_label, window_pct
 
 pytestmark = pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux /proc")
 

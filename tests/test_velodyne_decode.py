@@ -22,6 +22,7 @@ from drivers.velodyne_encode import encode_position_packet, encode_sweep
 from drivers.velodyne_models import VLP16, model
 from edge.config.schema import Extrinsic, LidarConfig
 from edge.health import HealthTracker
+from edge.messages import LidarScan
 from tools.replay_pcap import read_datagrams
 
 NEBULA = "nebula_vlp16_1673400471837873222.derived.pcap"
@@ -37,6 +38,12 @@ def lidar(model_name: str, **kw: object) -> LidarConfig:
         extrinsic=Extrinsic(xyz_m=(0, 0, 0), rpy_deg=(0, 0, 0)),
         **kw,
     )
+
+
+def driver(cfg: LidarConfig) -> tuple[VelodyneDriver, list[LidarScan]]:
+    """The driver with no bus: the scans it sends, in a list (position messages are dropped)."""
+    scans: list[LidarScan] = []
+    return VelodyneDriver("roof", cfg, "p", HealthTracker(), scans.append, lambda msg: None), scans
 
 
 def feed(drv: VelodyneDriver, payloads: list[tuple[bool, bytes]], t0: float = 1000.0, dt_s: float = 0.0005) -> None:
@@ -86,7 +93,7 @@ def test_gaps_are_counted_by_device_time_and_azimuth() -> None:
 
 def test_real_capture_with_packets_removed_counts_the_gaps() -> None:
     data = [d.payload for d in read_datagrams(test_data("velodyne", NEBULA)) if not d.position]
-    drv = VelodyneDriver("roof", lidar("VLP-16"), "p", HealthTracker(), None)
+    drv, _ = driver(lidar("VLP-16"))
     feed(drv, [(False, p) for k, p in enumerate(data) if k not in (100, 101, 300)])
     assert drv.gaps.gaps == 2 and drv.gaps.missing == 3
     assert drv.health.snapshot()[2]["gap"] == 2
@@ -105,27 +112,27 @@ def test_scan_is_stamped_from_device_time_when_pps_is_locked() -> None:
     f = sweep("VLP-32C", "strongest", 160, t0_us=1_500_000.0)  # 1.5 s past 13:00, about 1 rotation
     data = encode_sweep("VLP-32C", "strongest", f)
     pos = encode_position_packet(2_000_000, utc, 48.1, 11.5, pps_state="locked")
-    drv = VelodyneDriver("roof", lidar("VLP-32C"), "p", HealthTracker(), None)
+    drv, scans = driver(lidar("VLP-32C"))
     feed(drv, [(True, pos)] + [(False, p) for p in data], t0=dt.datetime(2030, 1, 1, tzinfo=dt.UTC).timestamp())
-    assert drv.published and all(s.clock == "pps" for s in drv.published)
-    first = drv.published[0]
+    assert scans and all(s.clock == "pps" for s in scans)
+    first = scans[0]
     assert first.stamp_ns == int(utc.replace(second=1, microsecond=500_000).timestamp() * 1e9)
     assert first.device_time_us == 1_500_000
     # without a lock: host receipt time
-    drv2 = VelodyneDriver("roof", lidar("VLP-32C"), "p", HealthTracker(), None)
+    drv2, scans2 = driver(lidar("VLP-32C"))
     pos2 = encode_position_packet(2_000_000, utc, 48.1, 11.5, pps_state="searching")
     feed(drv2, [(True, pos2)] + [(False, p) for p in data], t0=1000.0)
-    assert all(s.clock == "host" for s in drv2.published)
-    assert drv2.published[0].stamp_ns == pytest.approx(1000.0005e9, abs=1e3)
+    assert all(s.clock == "host" for s in scans2)
+    assert scans2[0].stamp_ns == pytest.approx(1000.0005e9, abs=1e3)
 
 
 def test_nebula_dual_return_matches_its_ground_truth_cloud() -> None:
     pcap = test_data("velodyne", NEBULA)
     truth = read_pcd(test_data("velodyne", "nebula_vlp16_1673400472138016708.pcd"))
     data = [d.payload for d in read_datagrams(pcap) if not d.position]
-    drv = VelodyneDriver("roof", lidar("VLP-16", min_range_m=0.3, max_range_m=300.0), "p", HealthTracker(), None)
+    drv, scans = driver(lidar("VLP-16", min_range_m=0.3, max_range_m=300.0))
     feed(drv, [(False, p) for p in data])
-    scan = drv.published[3]  # the rotation starting at record 452, as nebula's test cloud
+    scan = scans[3]  # the rotation starting at record 452, as nebula's test cloud
     xyz = scan.xyz.to_numpy().astype(np.float64)
     gt = np.stack([truth["x"], truth["y"], truth["z"]], axis=1).astype(np.float64)
     d_gt, _ = cKDTree(xyz).query(gt)

@@ -13,12 +13,13 @@ import glob
 import os
 import pwd
 import shutil
-import socket
 import subprocess
 import tempfile
 from pathlib import Path
 
 import psycopg
+
+from tools.net import free_port
 
 SUPERUSER = "postgres"
 
@@ -58,12 +59,6 @@ def missing_reason() -> str | None:
     return None
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class LocalCluster:
     """Start with :meth:`start`, stop with :meth:`stop` (or use as a context manager)."""
 
@@ -75,7 +70,7 @@ class LocalCluster:
         self.root = Path(tempfile.mkdtemp(prefix="pothole-pg-", dir=str(base) if base else None))
         self.data = self.root / "data"
         self.sock = self.root / "sock"
-        self.port = _free_port()
+        self.port = free_port()
         self.as_root = os.geteuid() == 0
         self.running = False
         self.opts = ""

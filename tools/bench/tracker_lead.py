@@ -13,8 +13,8 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from edge.bench.registry import BenchReport, constant, register, stats
 from edge.messages import Alert, GnssFix, Message, Observation
+from tools.bench.registry import BenchReport, constant, register, stats
 
 KNOWN_GOAL_S = 5.0
 SPEED_MPH = 30.0

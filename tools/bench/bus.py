@@ -2,28 +2,22 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
 import msgspec
 import numpy as np
 
-from edge.bench.registry import BenchReport, register, stats
 from edge.bus import Bus
 from edge.config import Config, load_config
 from edge.messages import Array, CameraFrame, LidarScan, decode, encode
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tools.bench.registry import BenchReport, register, stats
+from tools.net import free_port
 
 
 def _pair_config() -> Config:
     cfg = load_config(None)
-    endpoints = {"bench-a": f"tcp/127.0.0.1:{_free_port()}", "bench-b": f"tcp/127.0.0.1:{_free_port()}"}
+    endpoints = {"bench-a": f"tcp/127.0.0.1:{free_port()}", "bench-b": f"tcp/127.0.0.1:{free_port()}"}
     return msgspec.structs.replace(cfg, bus=msgspec.structs.replace(cfg.bus, endpoints=endpoints))
 
 

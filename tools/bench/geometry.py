@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from edge.bench.registry import BenchReport, constant, measure, register
 from edge.geometry.fusion_measure import measure_box_points
 from edge.geometry.profile import measure_cloud, measure_grid
+from tools.bench.registry import BenchReport, constant, measure, register
 
 
 def _bowl(x: np.ndarray, y: np.ndarray, cx: float, cy: float, r: float, h: float) -> np.ndarray:

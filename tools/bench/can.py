@@ -10,7 +10,6 @@ CCVS1 at priority 3; generated here (no third-party recording is needed).
 from __future__ import annotations
 
 import random
-import socket
 import time
 from collections.abc import Callable
 
@@ -20,20 +19,15 @@ import msgspec
 from drivers.can import CanDriver
 from drivers.can_decode import load_dbc, make_decoder, toyota_checksum
 from edge import keys
-from edge.bench.registry import BenchReport, register, stats
 from edge.bus import Bus
 from edge.config import load_config, shipped_config_path
 from edge.messages import VehicleSpeed
 from edge.runtime import Process
+from tools.bench.registry import BenchReport, register, stats
+from tools.net import free_port
 
 FRAMES = 5000
 ROUNDS = 7
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _toyota_frames(n: int) -> list[can.Message]:
@@ -76,7 +70,7 @@ def _timed(fn: Callable[[], None]) -> float:
 
 def _bench(name: str, protocol: str, frames: list[can.Message], dbc_id: Callable[[can.Message], int]) -> BenchReport:
     base = load_config(shipped_config_path())
-    eps = {"driver-can-vehicle": f"tcp/127.0.0.1:{_free_port()}", "bench-consumer": f"tcp/127.0.0.1:{_free_port()}"}
+    eps = {"driver-can-vehicle": f"tcp/127.0.0.1:{free_port()}", "bench-consumer": f"tcp/127.0.0.1:{free_port()}"}
     ccfg = msgspec.structs.replace(
         base.can["vehicle"],
         protocol=protocol,

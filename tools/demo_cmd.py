@@ -19,9 +19,9 @@ from typing import Any
 
 from edge.cli.common import CliError, config_from, fail, tool_logging
 
-log = logging.getLogger("edge.demo")
+log = logging.getLogger("tools.demo")
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "tools" / "sim" / "scenarios" / "default.toml"
+DEFAULT_SCENARIO = Path(__file__).resolve().parent / "sim" / "scenarios" / "default.toml"
 SENSORS = ("truth", "gnss", "can", "lidar", "camera")
 
 

@@ -1,7 +1,7 @@
 """The whole system's CPU on a simulated drive: every driver and service as its own process, on this machine.
 
 A short random drive (rendered once, cached: tools/sim/drive_cache.py) is played through the whole system
-(tools/sim/system_run.run_system) while :class:`edge.bench.system_cpu.CpuSampler` reads each child process's
+(tools/sim/system_run.run_system) while :class:`tools.bench.system_cpu.CpuSampler` reads each child process's
 CPU time from /proc. Baseline: the same processes, started the same way, with no drive playing (an idle
 "drive" that sends one CAN frame at its end). Measured and baseline are the system's total CPU, % of one
 core, in 1 s windows; figures hold the per-process table and the total against the machine's cores.
@@ -18,8 +18,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from edge.bench.registry import BenchReport, register, stats
-from edge.bench.system_cpu import ROOT_LABEL, CpuSampler, Track, cpu_between, window_pct
+from tools.bench.registry import BenchReport, register, stats
+from tools.bench.system_cpu import ROOT_LABEL, CpuSampler, Track, cpu_between, window_pct
 
 SPEED_MPH = 30.0
 LENGTH_M = 120.0  # about 9 s at 30 mph

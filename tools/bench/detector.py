@@ -11,11 +11,11 @@ import os
 import cv2
 import numpy as np
 
-from edge.bench.registry import BenchReport, measure, register
 from edge.detect import OnnxDetector
 from edge.detect.letterbox import preprocess
 from edge.detect.model_path import shipped_model_path
 from edge.detect.tiling import detect_tiled, road_tiles
+from tools.bench.registry import BenchReport, measure, register
 
 FRAME_PERIOD_MS = 1000.0 / 30.0
 THREADS = 2
@@ -24,7 +24,7 @@ THREADS = 2
 def _frame() -> np.ndarray:
     """A 1280x720 frame: a road-like photo when the training photos are at hand, else textured noise."""
     root = os.environ.get("POTHOLE_TEST_DATA", "")
-    for base in (root, os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")):
+    for base in (root, os.path.join(os.path.dirname(__file__), "..", "..", "..", "shared", "data")):
         if not base:
             continue
         folder = os.path.join(base, "pothole_images_odbl", "valid", "images")

@@ -21,10 +21,10 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from edge.bench import all_benchmarks
 from edge.cli.common import tool_logging
+from tools.bench.registry import all_benchmarks
 
-log = logging.getLogger("edge.bench")
+log = logging.getLogger("tools.bench")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -10,9 +10,9 @@ from __future__ import annotations
 from functools import cache
 from pathlib import Path
 
-from edge.bench.registry import BenchReport, constant, measure, register, stats
 from edge.config import load_config
 from edge.config.schema import Config
+from tools.bench.registry import BenchReport, constant, measure, register, stats
 from tools.sim import can as sim_can
 from tools.sim import gnss
 from tools.sim.camera import CameraSim

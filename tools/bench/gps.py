@@ -8,9 +8,9 @@ from pathlib import Path
 import pynmea2
 
 from drivers.nmea_stream import NmeaStream
-from edge.bench.registry import BenchReport, measure, register, stats
+from tools.bench.registry import BenchReport, measure, register, stats
 
-_LOG = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "nmea" / "ublox-neo-m9n-nmea.log"
+_LOG = Path(__file__).resolve().parents[3] / "shared" / "data" / "nmea" / "ublox-neo-m9n-nmea.log"
 
 
 def _sample() -> bytes:

@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from edge.bench.registry import BenchReport, stats
-from edge.bench.registry import register as register_bench
 from edge.config import load_config, shipped_config_path
 from services.fusion_pipeline.pipeline import FusionPipeline
+from tools.bench.registry import BenchReport, stats
+from tools.bench.registry import register as register_bench
 from tools.fusion_sim import SimDrive
 from tools.sim.scenario import random_scenario
 

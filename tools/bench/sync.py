@@ -17,8 +17,8 @@ from pathlib import Path
 
 import psycopg
 
-from edge.bench.registry import BenchReport, register, stats
 from edge.queue import PotholeRecord, Provenance, Queue
+from tools.bench.registry import BenchReport, register, stats
 from tools.sync import postgis
 from tools.sync.claim import Backoff
 from tools.sync.pg_cluster import LocalCluster, missing_reason

@@ -13,15 +13,16 @@ import time
 
 import numpy as np
 
-from drivers.velodyne import VelodyneDriver, open_udp, receive_once
+from drivers.velodyne import VelodyneDriver, bus_outputs, open_udp, receive_once
 from drivers.velodyne_decode import reference_config
 from drivers.velodyne_encode import Firings, encode_sweep
 from drivers.velodyne_models import model
-from edge.bench.registry import BenchReport, constant, register, stats
 from edge.bus import Bus
 from edge.config import load_config, shipped_config_path
 from edge.config.schema import Extrinsic, LidarConfig
 from edge.health import HealthTracker
+from edge.messages import LidarScan
+from tools.bench.registry import BenchReport, constant, register, stats
 
 HDL32E_DUAL_PPS = 3617
 
@@ -73,7 +74,7 @@ def bench_decode_publish() -> BenchReport:
     packets = hdl32e_dual_second()
     cfg = load_config(shipped_config_path())
     with Bus(cfg, None) as bus:
-        drv = VelodyneDriver("bench", _lidar(), "bench-velodyne", HealthTracker(), bus)
+        drv = VelodyneDriver("bench", _lidar(), "bench-velodyne", HealthTracker(), *bus_outputs(bus, "bench"))
         _driver_pass(drv, packets[:500])
         measured = [_driver_pass(drv, packets) / len(packets) for _ in range(5)]
     baseline = [_bare_pass(packets) / len(packets) for _ in range(5)]
@@ -97,7 +98,8 @@ def _udp_trial(packets: list[bytes], rate: float) -> tuple[int, int, float]:
     """Send ``packets`` at ``rate`` per second over loopback into the driver's receive loop; (sent, decoded, cpu)."""
     rx = open_udp("127.0.0.1", 0, 8 * 1024 * 1024)
     port = rx.getsockname()[1]
-    drv = VelodyneDriver("bench", _lidar(port), "bench-velodyne", HealthTracker(), None)
+    scans: list[LidarScan] = []  # no bus: the scans are kept here
+    drv = VelodyneDriver("bench", _lidar(port), "bench-velodyne", HealthTracker(), scans.append, lambda msg: None)
     health = HealthTracker()
     done = threading.Event()
 

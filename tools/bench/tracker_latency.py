@@ -7,7 +7,6 @@ Zenoh round trip of the same Observation through an echo session (two hops, as o
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import tempfile
@@ -19,18 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from edge import keys
-from edge.bench.registry import BenchReport, register, stats
 from edge.bus import Bus
 from edge.config import load_config, shipped_config_path
 from edge.messages import Alert, Array, GnssFix, Observation, VehicleSpeed
+from tools.bench.registry import BenchReport, register, stats
+from tools.net import free_port
 
 N = 60
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _obs(seq: int, x: float) -> Observation:
@@ -64,7 +58,7 @@ def alert_latency() -> BenchReport:
     tmp = Path(tempfile.mkdtemp(prefix="bench-tracker-"))
     raw = tomllib.loads(shipped_config_path().read_text())
     for name in raw["bus"]["endpoints"]:
-        raw["bus"]["endpoints"][name] = f"tcp/127.0.0.1:{_free_port()}"
+        raw["bus"]["endpoints"][name] = f"tcp/127.0.0.1:{free_port()}"
     raw["queue"]["path"] = str(tmp / "queue.sqlite")
     raw["sim"]["run_dir"] = str(tmp)
     import tomli_w

@@ -7,7 +7,6 @@ subscriber in a second session over loopback TCP, as between the driver and a se
 
 from __future__ import annotations
 
-import socket
 import tempfile
 import time
 from collections.abc import Callable
@@ -19,10 +18,11 @@ import numpy as np
 
 from drivers.camera import make_frame
 from drivers.camera_source import CaptureSource
-from edge.bench.registry import BenchReport, register, stats
 from edge.bus import Bus
 from edge.config import load_config, shipped_config_path
 from edge.messages import CameraFrame
+from tools.bench.registry import BenchReport, register, stats
+from tools.net import free_port
 
 WIDTH, HEIGHT, FRAMES = 1280, 720, 90
 BUDGET_S = 1 / 30
@@ -45,15 +45,9 @@ def _video(folder: Path) -> Path:
     return path
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _buses() -> tuple[Bus, Bus]:
     cfg = load_config(shipped_config_path())
-    eps = {"bench-camera": f"tcp/127.0.0.1:{_free_port()}", "bench-consumer": f"tcp/127.0.0.1:{_free_port()}"}
+    eps = {"bench-camera": f"tcp/127.0.0.1:{free_port()}", "bench-consumer": f"tcp/127.0.0.1:{free_port()}"}
     cfg = msgspec.structs.replace(cfg, bus=msgspec.structs.replace(cfg.bus, endpoints=eps))
     return Bus(cfg, "bench-camera"), Bus(cfg, "bench-consumer")
 

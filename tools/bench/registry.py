@@ -1,10 +1,10 @@
 """The benchmark registry.
 
 A benchmark is a function with no arguments that returns a :class:`BenchReport`. It is registered with
-``@register("group.name")`` in a module named ``bench_*.py`` anywhere under the packages ``edge``,
-``drivers``, ``services`` or ``tools``; :func:`all_benchmarks` imports those modules. Every report carries
-the measured samples' median and p95 and the same statistics for a baseline run in the same process, so a
-figure is always read as a ratio (machines are noisy; tests never assert timings).
+``@register("group.name")`` in a module of ``tools/bench/`` (one module per thing measured, named for it);
+:func:`all_benchmarks` imports those modules, only when it is called. Every report carries the measured samples'
+median and p95 and the same statistics for a baseline run in the same process, so a figure is always read as a
+ratio (machines are noisy; tests never assert timings).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import pkgutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,7 +22,8 @@ import numpy as np
 BenchFn = Callable[[], "BenchReport"]
 
 _REGISTRY: dict[str, BenchFn] = {}
-_PACKAGES = ("edge", "drivers", "services", "tools")
+BENCH_PACKAGE = "tools.bench"
+BENCH_DIR = Path(__file__).resolve().parent
 
 
 @dataclass(frozen=True)
@@ -106,11 +108,9 @@ def register(name: str) -> Callable[[BenchFn], BenchFn]:
 
 
 def _discover() -> None:
-    for pkg_name in _PACKAGES:
-        pkg = importlib.import_module(pkg_name)
-        for info in pkgutil.walk_packages(pkg.__path__, prefix=pkg_name + "."):
-            if info.name.rsplit(".", 1)[-1].startswith("bench_"):
-                importlib.import_module(info.name)
+    """Import every module of tools/bench (a module that registers nothing, like this one, costs an import)."""
+    for info in pkgutil.iter_modules([str(BENCH_DIR)], prefix=BENCH_PACKAGE + "."):
+        importlib.import_module(info.name)
 
 
 def all_benchmarks() -> dict[str, BenchFn]:

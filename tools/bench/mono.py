@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from edge.bench.registry import BenchReport, constant, measure, register
 from edge.config.schema import MonoConfig
+from tools.bench.registry import BenchReport, constant, measure, register
 
 DIPS_XY = ((7.3, -0.8), (9.3, 0.6), (11.3, -0.2))  # in the earlier frame: 6, 8 and 10 m ahead in the current
 
