@@ -38,6 +38,7 @@ from drivers.camera_stamps import SidecarError, sidecar_path
 from edge import keys
 from edge.config import CameraConfig, Config
 from edge.messages import Array, CameraFrame
+from edge.processes import process_name
 from edge.runtime import Process, run_process
 
 log = logging.getLogger("drivers.camera")
@@ -256,4 +257,4 @@ def run(cfg: Config, name: str, args: argparse.Namespace) -> int:
     def worker(proc: Process) -> None:
         CameraDriver(proc, name, cam, epoch_ns).loop()
 
-    return run_process(f"driver-camera-{name}", cfg, worker, log_level=getattr(args, "log_level", "INFO"))
+    return run_process(process_name("camera", name), cfg, worker, log_level=getattr(args, "log_level", "INFO"))

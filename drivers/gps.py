@@ -24,6 +24,7 @@ from edge.bus import Publication
 from edge.config import Config
 from edge.config.schema import GnssConfig
 from edge.messages.sensors import GnssFix, TimeStatus
+from edge.processes import process_name
 from edge.runtime import Process, run_process
 
 log = logging.getLogger("drivers.gps")
@@ -187,4 +188,4 @@ def run(cfg: Config, name: str, args: argparse.Namespace) -> int:
         else:
             serial_loop(proc, name, g, out)
 
-    return run_process(f"driver-gps-{name}", cfg, worker, log_level=getattr(args, "log_level", "INFO"))
+    return run_process(process_name("gps", name), cfg, worker, log_level=getattr(args, "log_level", "INFO"))

@@ -4,7 +4,8 @@ Fusion takes every sweep in order (a FIFO: a dropped sweep is a gap in the road 
 drivers must drain their sockets and serial lines, so they run at the default priority. The camera services work
 on the newest frame (latest wins) and shed frames when behind, and sync is background work: they are niced. The
 systemd units carry the same ``Nice=`` (tests/test_systemd_install.py checks it); the development launcher and
-the simulated-drive runs apply it to the children they start.
+the simulated-drive runs apply it to the children they start. The values are the process table's
+(``edge/processes.py``).
 """
 
 from __future__ import annotations
@@ -12,18 +13,20 @@ from __future__ import annotations
 import logging
 import os
 
+from edge.processes import KINDS, UnknownProcessError, lookup
+
 log = logging.getLogger("edge.priority")
 
-NICE: dict[str, int] = {
-    "service-mono": 5,
-    "service-detector": 5,
-    "service-sync": 10,
-}
+# the name pattern of every kind that is niced: service-mono, service-detector, service-sync
+NICE: dict[str, int] = {k.pattern: k.nice for k in KINDS if k.nice}
 
 
 def nice_of(process: str) -> int:
-    """The niceness a process runs at (0: the default)."""
-    return NICE.get(process, 0)
+    """The niceness a process runs at (0: the default, and for a name the table does not know)."""
+    try:
+        return lookup(process).kind.nice
+    except UnknownProcessError:
+        return 0
 
 
 def apply_nice(process: str, pid: int) -> None:

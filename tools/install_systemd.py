@@ -1,8 +1,8 @@
 """`pothole install-systemd [--root DIR] [--venv PATH]`: the systemd units, sysusers, tmpfiles and sysctl entries.
 
-The unit files in ``systemd/`` are literal units for a venv at /opt/pothole-edge/venv; this command copies them
-under DIR/etc/systemd/system/ with ExecStart pointing at the real venv's ``pothole``, and writes what depends on
-the vehicle config:
+The unit files in ``systemd/`` (shipped in the package as ``edge/units``) are literal units for a venv at
+/opt/pothole-edge/venv; this command copies them under DIR/etc/systemd/system/ with ExecStart pointing at the real
+venv's ``pothole``, and writes what depends on the vehicle config:
 
 - ``<unit>.d/50-config.conf`` drop-ins: the LiDAR's sensor subnet (IPAddressAllow=), non-loopback bus
   endpoints, raw-recording directories (ReadWritePaths=), the detector's model (ConditionPathExists=), a queue
@@ -19,16 +19,20 @@ It never starts anything; it prints the commands that do.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ipaddress
 import re
 import shutil
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 from edge.config import Config, ConfigError, load_config, process_names
 from edge.config.schema import Record
 from edge.detect.model_path import resolve_model
+from edge.processes import DRIVERS, UnknownProcessError, lookup
 
 SHIPPED_VENV = "/opt/pothole-edge/venv"
 UNIT_CONFIG = "/etc/pothole-edge/config.toml"
@@ -37,8 +41,6 @@ CREDENTIALS_DIR = "/etc/pothole-edge/credentials"
 SYNC_ENV = "/etc/pothole-edge/sync.env"
 DROPIN = "50-config.conf"
 TARGET = "pothole-edge.target"
-DRIVER_KINDS = ("camera", "velodyne", "gps", "can")
-SERVICE_KINDS = ("detector", "fusion", "mono", "tracker")
 # Paths that ProtectHome=yes hides from every unit.
 HOME_PREFIXES = ("/home", "/root", "/run/user")
 _INSTANCE_RE = re.compile(r"^[A-Za-z0-9_.:]+(?:-[A-Za-z0-9_.:]+)*$")
@@ -48,27 +50,26 @@ class InstallError(Exception):
     """A problem the operator must fix before the units can be written."""
 
 
-def units_source() -> Path:
-    """The shipped unit files (systemd/ beside the packages)."""
-    return Path(__file__).resolve().parent.parent / "systemd"
+@contextlib.contextmanager
+def units_source() -> Iterator[Path]:
+    """The shipped unit files: the package data ``edge/units`` (in a checkout, the link to systemd/), as a
+    folder for as long as the context lasts."""
+    with resources.as_file(resources.files("edge") / "units") as path:
+        yield path
 
 
 def unit_for_process(process: str) -> tuple[str, str]:
     """(unit name, template file) of a process name from ``process_names``: driver-gps-main -> gps@main."""
-    for kind in DRIVER_KINDS:
-        prefix = f"driver-{kind}-"
-        if process.startswith(prefix):
-            instance = process[len(prefix) :]
-            if not _INSTANCE_RE.match(instance):
-                raise InstallError(
-                    f"sensor name {instance!r} (process {process}) cannot be a systemd instance name: "
-                    "use letters, digits, '_', '.', ':' and single '-'"
-                )
-            return f"pothole-driver-{kind}@{instance}.service", f"pothole-driver-{kind}@.service"
-    for kind in SERVICE_KINDS:
-        if process == f"service-{kind}":
-            return f"pothole-{kind}.service", f"pothole-{kind}.service"
-    raise InstallError(f"no systemd unit for process {process!r}")
+    try:
+        proc = lookup(process)
+    except UnknownProcessError:
+        raise InstallError(f"no systemd unit for process {process!r}") from None
+    if proc.instance is not None and not _INSTANCE_RE.match(proc.instance):
+        raise InstallError(
+            f"sensor name {proc.instance!r} (process {process}) cannot be a systemd instance name: "
+            "use letters, digits, '_', '.', ':' and single '-'"
+        )
+    return proc.unit, proc.kind.unit
 
 
 def _is_under(path: str, prefix: str) -> bool:
@@ -133,16 +134,14 @@ def plan_for(cfg: Config, venv: str, package_dir: Path | None) -> Plan:
             plan.add(unit, "Service", f"IPAddressAllow={ip}")
 
     for name, lidar in cfg.lidar.items():
-        unit = f"pothole-driver-velodyne@{name}.service"
+        unit = DRIVERS["velodyne"].process(name).unit
         net = ipaddress.ip_network(lidar.sensor_subnet, strict=False)
         plan.add(unit, "Service", f"IPAddressAllow={net}")
         plan.rmem_max = max(plan.rmem_max, lidar.rcvbuf_bytes)
 
-    records: list[tuple[str, Record | None]] = []
-    records += [(f"pothole-driver-velodyne@{n}.service", s.record) for n, s in cfg.lidar.items()]
-    records += [(f"pothole-driver-camera@{n}.service", s.record) for n, s in cfg.camera.items()]
-    records += [(f"pothole-driver-gps@{n}.service", s.record) for n, s in cfg.gnss.items()]
-    records += [(f"pothole-driver-can@{n}.service", s.record) for n, s in cfg.can.items()]
+    records: list[tuple[str, Record | None]] = [
+        (kind.process(n).unit, s.record) for kind in DRIVERS.values() for n, s in getattr(cfg, kind.section).items()
+    ]
     for unit, rec in records:
         if rec is None:
             continue
@@ -300,7 +299,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=sys.prefix,
         help=f"the venv whose bin/pothole the units run (default: this interpreter's, {sys.prefix})",
     )
-    parser.add_argument("--units", default=None, help="folder of the unit templates (default: the project's systemd/)")
+    parser.add_argument("--units", default=None, help="folder of the unit templates (default: the shipped ones)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -319,9 +318,9 @@ def run(args: argparse.Namespace) -> int:
         import edge
 
         package_dir = Path(edge.__file__).resolve().parent
-    units_dir = Path(args.units) if args.units else units_source()
     try:
-        written, warnings = install(cfg, config_path, root, venv, units_dir, package_dir)
+        with contextlib.nullcontext(Path(args.units)) if args.units else units_source() as units_dir:
+            written, warnings = install(cfg, config_path, root, venv, units_dir, package_dir)
     except (InstallError, OSError) as exc:
         print(f"pothole install-systemd: {exc}", file=sys.stderr)
         return 2

@@ -6,14 +6,7 @@ import argparse
 import importlib
 
 from edge.cli.common import CliError, config_from, fail
-
-# kind -> (module, config table holding its sensors)
-DRIVERS: dict[str, tuple[str, str]] = {
-    "camera": ("drivers.camera", "camera"),
-    "velodyne": ("drivers.velodyne", "lidar"),
-    "gps": ("drivers.gps", "gnss"),
-    "can": ("drivers.can", "can"),
-}
+from edge.processes import DRIVERS
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -32,12 +25,13 @@ def run(args: argparse.Namespace) -> int:
         cfg = config_from(args)
     except CliError as exc:
         return fail(str(exc))
-    module_name, table = DRIVERS[args.kind]
+    kind = DRIVERS[args.kind]
+    table = kind.section
     sensors = getattr(cfg, table)
     if args.name not in sensors:
         return fail(f"no {table} named {args.name!r} in the config (have: {', '.join(sorted(sensors)) or 'none'})")
     try:
-        module = importlib.import_module(module_name)
+        module = importlib.import_module(kind.module)
     except ModuleNotFoundError as exc:
         return fail(f"driver {args.kind} is not available: {exc}")
     status: int = module.run(cfg, args.name, args)

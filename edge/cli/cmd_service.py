@@ -6,13 +6,7 @@ import argparse
 import importlib
 
 from edge.cli.common import CliError, config_from, fail
-
-SERVICES: dict[str, str] = {
-    "detector": "services.detector",
-    "fusion": "services.fusion",
-    "mono": "services.mono",
-    "tracker": "services.tracker",
-}
+from edge.processes import SERVICES
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -26,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     except CliError as exc:
         return fail(str(exc))
     try:
-        module = importlib.import_module(SERVICES[args.kind])
+        module = importlib.import_module(SERVICES[args.kind].module)
     except ModuleNotFoundError as exc:
         return fail(f"service {args.kind} is not available: {exc}")
     status: int = module.run(cfg, args)

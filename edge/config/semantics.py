@@ -7,22 +7,7 @@ from urllib.parse import parse_qsl, urlsplit
 
 from edge.config.schema import Config
 from edge.config.validate import Problem
-
-
-def process_names(cfg: Config) -> list[str]:
-    """Every long-running process this vehicle runs, by the name it holds on the bus."""
-    names = [f"driver-velodyne-{n}" for n in cfg.lidar]
-    names += [f"driver-camera-{n}" for n in cfg.camera]
-    names += [f"driver-gps-{n}" for n in cfg.gnss]
-    names += [f"driver-can-{n}" for n in cfg.can]
-    if cfg.detector.enabled:
-        names.append("service-detector")
-    if cfg.fusion.enabled:
-        names.append("service-fusion")
-    if cfg.mono.enabled:
-        names.append("service-mono")
-    names.append("service-tracker")
-    return names
+from edge.processes import process_names
 
 
 def _port(value: int, key: str, out: list[Problem]) -> None:

@@ -30,6 +30,8 @@ from edge.bus import Bus
 from edge.config import Config, load_config, shipped_config_path
 from edge.messages import Message
 from edge.priority import apply_nice
+from edge.processes import STOP_DRIVERS, STOP_SERVICES, STOP_TRACKER, lookup, processes
+from tools.net import free_port
 from tools.sim import bus_record
 from tools.sim.found import found_from_queue, track_offline
 
@@ -38,6 +40,8 @@ log = logging.getLogger("tools.sim.system_run")
 PIPELINES = ("fusion", "mono", "both")
 START_TIMEOUT_S = 30.0
 SETTLE_S = 1.5
+PLAYED_BY_SIM = ("camera",)  # the kinds `sim play` starts itself
+STOP_STAGES = (STOP_DRIVERS, STOP_SERVICES, STOP_TRACKER)
 
 
 def module_exists(module: str) -> bool:
@@ -47,22 +51,16 @@ def module_exists(module: str) -> bool:
         return False
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def isolated_config(base: str | None, folder: Path) -> Path:
     """A copy of the vehicle config on free loopback ports, with its run folder and queue in ``folder``."""
     raw = tomllib.loads(Path(base or shipped_config_path()).read_text(encoding="utf-8"))
     folder.mkdir(parents=True, exist_ok=True)
     for proc in raw["bus"]["endpoints"]:
-        raw["bus"]["endpoints"][proc] = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+        raw["bus"]["endpoints"][proc] = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     for lidar in raw.get("lidar", {}).values():
         lidar["host"] = "127.0.0.1"
-        lidar["data_port"] = _free_port(socket.SOCK_DGRAM)
-        lidar["position_port"] = _free_port(socket.SOCK_DGRAM)
+        lidar["data_port"] = free_port(socket.SOCK_DGRAM)
+        lidar["position_port"] = free_port(socket.SOCK_DGRAM)
     run = folder / "run"
     run.mkdir(exist_ok=True)
     for cam in raw.get("camera", {}).values():
@@ -96,25 +94,11 @@ class RunResult:
 
 
 def _processes(cfg: Config) -> list[tuple[str, list[str]]]:
-    """(process name, pothole argv) for everything this checkout can run for this vehicle, in start order."""
-    out: list[tuple[str, list[str]]] = []
-    for kind, table, module in (
-        ("velodyne", cfg.lidar, "drivers.velodyne"),
-        ("gps", cfg.gnss, "drivers.gps"),
-        ("can", cfg.can, "drivers.can"),
-    ):
-        if module_exists(module):
-            out += [(f"driver-{kind}-{n}", ["driver", kind, "--name", n]) for n in table]
-    for service, enabled in (
-        ("detector", cfg.detector.enabled),
-        ("fusion", cfg.fusion.enabled),
-        ("mono", cfg.mono.enabled),
-    ):
-        if enabled and module_exists(f"services.{service}"):
-            out.append((f"service-{service}", ["service", service]))
-    if module_exists("services.tracker"):
-        out.append(("service-tracker", ["service", "tracker"]))
-    return out
+    """(process name, pothole argv) for everything this checkout can run for this vehicle, in start order;
+    not the camera drivers, which `sim play` starts itself (each with the --epoch-ns of its video)."""
+    return [
+        (p.name, p.argv) for p in processes(cfg) if p.kind.kind not in PLAYED_BY_SIM and module_exists(p.kind.module)
+    ]
 
 
 def _stop(procs: list[Started], grace_s: float = 8.0) -> dict[str, int]:
@@ -183,9 +167,8 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
                 info["sent"] = None
             time.sleep(SETTLE_S)  # the last sweeps and frames through the services
         finally:
-            drivers = [p for p in procs if p.name.startswith("driver-")]
-            services = [p for p in procs if p.name.startswith("service-") and p.name != "service-tracker"]
-            tracker = [p for p in procs if p.name == "service-tracker"]
+            stage = {p.name: lookup(p.name).kind.stop_stage for p in procs}
+            drivers, services, tracker = ([p for p in procs if stage[p.name] == s] for s in STOP_STAGES)
             codes = _stop(drivers)
             codes.update(_stop(services))  # services publish their final observations as they stop
             time.sleep(0.5)
