@@ -24,10 +24,11 @@ from drivers.can_alert import AlertEncoder
 from drivers.can_decode import ERROR_KINDS, DbcError, Decoder, Outcome, make_decoder
 from drivers.can_record import CandumpRecorder
 from edge import keys
-from edge.bus import Publication, Subscription
+from edge.bus import Inbox, Publication, Received
 from edge.config import Config
 from edge.config.schema import CanConfig
-from edge.messages import Alert, VehicleSpeed
+from edge.messages import Alert, Message, VehicleSpeed
+from edge.processes import process_name
 from edge.runtime import Process, run_process
 
 log = logging.getLogger("drivers.can")
@@ -169,7 +170,9 @@ class CanDriver:
             return
         bus = proc.require_bus()
         pub = bus.publisher(keys.vehicle_speed(proc.vehicle, self.name), VehicleSpeed, latest=False)
-        alerts = bus.subscribe(keys.tracker_alert(proc.vehicle), Alert, depth=1000) if self.tx is not None else None
+        alerts = bus.inbox() if self.tx is not None else None  # side only: the worker waits on the CAN bus
+        if alerts is not None:
+            alerts.side(keys.tracker_alert(proc.vehicle), Alert, self._send_alert, depth=1000)
         log.info(
             "can driver protocol=%s dbc=%s interface=%s channel=%s listen_only=%s transmit=%s",
             self.cfg.protocol,
@@ -273,25 +276,29 @@ class CanDriver:
         self.counts["published"] += 1
         self.proc.health.output("speed")
 
-    def _send_alerts(self, alerts: Subscription[Alert]) -> None:
+    def _send_alerts(self, alerts: Inbox[Message]) -> None:
+        assert self.tx is not None
+        self.tx.get()  # kept open (and retried) even while no alert comes, so health shows its state
+        alerts.drain()
+
+    def _send_alert(self, item: Received[Alert]) -> None:
+        """One Alert from the tracker out as its frame on the transmit bus (counted as dropped when it cannot)."""
         assert self.tx is not None and self.encoder is not None
-        tx = self.tx.get()  # kept open (and retried) even while no alert comes, so health shows its state
-        for item in alerts.drain():
-            frame = self.encoder.encode(item.msg)
-            tx = self.tx.get()
-            if tx is None:
-                self.counts["alert_dropped"] += 1
-                self.proc.health.error("transmit", f"alert seq {item.msg.seq} dropped: {self._device['tx']}")
-                continue
-            try:
-                tx.send(frame, timeout=0.1)
-            except (can.CanError, OSError, ValueError) as exc:
-                self.counts["alert_dropped"] += 1
-                self.proc.health.error("transmit", f"alert seq {item.msg.seq}: {exc}")
-                self.tx.lost(str(exc))
-                continue
-            self.counts["alerts_sent"] += 1
-            self.proc.health.output("alert_frames")
+        frame = self.encoder.encode(item.msg)
+        tx = self.tx.get()
+        if tx is None:
+            self.counts["alert_dropped"] += 1
+            self.proc.health.error("transmit", f"alert seq {item.msg.seq} dropped: {self._device['tx']}")
+            return
+        try:
+            tx.send(frame, timeout=0.1)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.counts["alert_dropped"] += 1
+            self.proc.health.error("transmit", f"alert seq {item.msg.seq}: {exc}")
+            self.tx.lost(str(exc))
+            return
+        self.counts["alerts_sent"] += 1
+        self.proc.health.output("alert_frames")
 
     def _status(self) -> None:
         now = time.monotonic()
@@ -309,4 +316,4 @@ def run(cfg: Config, name: str, args: argparse.Namespace) -> int:
     def worker(proc: Process) -> None:
         CanDriver(proc, name).run()
 
-    return run_process(f"driver-can-{name}", cfg, worker, log_level=getattr(args, "log_level", "INFO"))
+    return run_process(process_name("can", name), cfg, worker, log_level=getattr(args, "log_level", "INFO"))

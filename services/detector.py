@@ -19,7 +19,6 @@ import logging
 import time
 from collections import deque
 
-import cv2
 import numpy as np
 
 from edge import keys
@@ -29,34 +28,16 @@ from edge.detect.model_path import resolve_model
 from edge.detect.tiling import Tile, detect_tiled, road_tiles
 from edge.logs import setup_logging
 from edge.messages import Array, CameraFrame, DetectionBoxes
+from edge.messages.frame_decode import FrameDecodeError, frame_image
+from edge.processes import process_name
 from edge.runtime import Process, run_process
 
 log = logging.getLogger("services.detector")
 
-PROCESS_NAME = "service-detector"
+PROCESS = process_name("detector")
 RECV_TIMEOUT_S = 0.2
 WINDOW = 100  # frames over which the drop fraction is judged
 BEHIND_FRACTION = 0.2
-
-
-class FrameError(ValueError):
-    """A frame whose image cannot be used."""
-
-
-def frame_image(frame: CameraFrame) -> np.ndarray:
-    """The frame's BGR image (H, W, 3) uint8."""
-    if frame.encoding == "jpeg":
-        buf = frame.image.to_numpy()
-        img = cv2.imdecode(np.ascontiguousarray(buf, dtype=np.uint8).reshape(-1), cv2.IMREAD_COLOR)
-        if img is None:
-            raise FrameError("JPEG data does not decode")
-    else:
-        img = frame.image.to_numpy()
-    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
-        raise FrameError(f"expected (H, W, 3) uint8, got {img.dtype} {img.shape}")
-    if img.shape[:2] != (frame.height, frame.width):
-        raise FrameError(f"image is {img.shape[1]}x{img.shape[0]} but the frame says {frame.width}x{frame.height}")
-    return img
 
 
 class DetectorService:
@@ -69,7 +50,8 @@ class DetectorService:
         self.tiles_n = cfg.tiles
         self.band = (cfg.tile_top, cfg.tile_bottom)
         bus = proc.require_bus()
-        self.sub = bus.subscribe(keys.camera_frame(proc.vehicle, self.camera), CameraFrame, latest=True)
+        self.inbox = bus.inbox(CameraFrame)
+        self.inbox.primary(keys.camera_frame(proc.vehicle, self.camera), latest=True)  # a slow run drops frames
         self.pub = bus.publisher(keys.detector_boxes(proc.vehicle, self.camera), DetectionBoxes, latest=False)
         self.seq = 0
         self.received = 0
@@ -122,9 +104,9 @@ class DetectorService:
         self.history.append(1)
         try:
             img = frame_image(frame)
-        except (FrameError, ValueError) as exc:
-            self.proc.health.error("frame", f"{frame.source} seq {frame.seq}: {exc}")
-            log.warning("bad frame source=%s seq=%d error=%s", frame.source, frame.seq, exc)
+        except FrameDecodeError as exc:
+            self.proc.health.error("frame", str(exc))
+            log.warning("bad frame source=%s seq=%d error=%s", exc.source, exc.seq, exc.reason)
             return
         t0 = time.perf_counter()
         tiles = self.tiles_for(img.shape[1], img.shape[0])
@@ -139,7 +121,7 @@ class DetectorService:
             stamp_ns=frame.stamp_ns,
             recv_mono_ns=frame.recv_mono_ns,
             seq=self.seq,
-            source=PROCESS_NAME,
+            source=PROCESS,
             clock=frame.clock,
             frame_seq=frame.seq,
             width=frame.width,
@@ -161,12 +143,11 @@ class DetectorService:
         self.proc.health.set_state("ok", self.mode())
         while self.proc.running:
             self.proc.progress()
-            got = self.sub.recv(timeout=RECV_TIMEOUT_S)
+            got = self.inbox.next(RECV_TIMEOUT_S)
             if got is not None:
                 self.handle(got.msg)
-            if self.sub.decode_errors:
-                self.proc.health.error("decode", self.sub.last_error, self.sub.decode_errors)
-                self.sub.decode_errors = 0
+            for last_error, n in self.inbox.new_decode_errors():
+                self.proc.health.error("decode", last_error, n)
             self.update_status()
 
 
@@ -185,18 +166,18 @@ def load_detector(cfg: Config) -> OnnxDetector:
 def run(cfg: Config, args: argparse.Namespace) -> int:
     level = getattr(args, "log_level", "INFO")
     if not cfg.detector.enabled or not cfg.detector.model:
-        setup_logging(PROCESS_NAME, level)
+        setup_logging(PROCESS, level)
         why = "detector.enabled is false" if not cfg.detector.enabled else "no detector.model is configured"
         log.info("detector not started: %s (fusion and mono run without boxes)", why)
         return 0
     try:
         det = load_detector(cfg)
     except ModelError as exc:
-        setup_logging(PROCESS_NAME, level)
+        setup_logging(PROCESS, level)
         log.error("detector not started: %s", exc)
         return 1
 
     def worker(proc: Process) -> None:
         DetectorService(proc, det).loop()
 
-    return run_process(PROCESS_NAME, cfg, worker, log_level=level)
+    return run_process(PROCESS, cfg, worker, log_level=level)

@@ -15,16 +15,17 @@ import math
 import time
 
 from edge import keys
-from edge.bus import Publication, Subscription
+from edge.bus import Inbox, Publication, Received
 from edge.config import Config
 from edge.messages import CameraFrame, DetectionBoxes, GnssFix, LidarScan, Observation, VehicleSpeed
+from edge.processes import process_name
 from edge.runtime import STOP_GRACE_S, Process, run_process
 from services.fusion_pipeline.ground import GroundFit
 from services.fusion_pipeline.pipeline import FusionPipeline
 
 log = logging.getLogger("services.fusion")
 
-PROCESS = "service-fusion"
+PROCESS = process_name("fusion")
 SCAN_WAIT_S = 0.05
 MOUNT_CHECK_SWEEPS = 30
 STATUS_PERIOD_S = 1.0
@@ -56,19 +57,42 @@ def _worker(proc: Process, cfg: Config) -> None:
     f = cfg.fusion
     pipe = FusionPipeline.from_config(cfg)
     pub = bus.publisher(keys.observation(v, "fusion"), Observation)
-    scan_sub = bus.subscribe(keys.lidar_scan(v, f.lidar), LidarScan, depth=SCAN_DEPTH)
-    speed_subs = [bus.subscribe(keys.vehicle_speed(v, c), VehicleSpeed) for c in cfg.can]
-    fix_subs = [bus.subscribe(keys.gnss_fix(v, g), GnssFix) for g in cfg.gnss]
-    frame_sub = (
-        bus.subscribe(keys.camera_frame(v, f.camera), CameraFrame, latest=True, depth=4)
-        if pipe.camera is not None
-        else None
-    )
-    box_sub = (
-        bus.subscribe(keys.detector_boxes(v, f.camera), DetectionBoxes)
-        if pipe.camera is not None and cfg.detector.enabled
-        else None
-    )
+    last_frame_mono = 0.0
+
+    def on_speed(r: Received[VehicleSpeed]) -> None:
+        proc.health.input("speed")
+        pipe.on_speed(r.msg)
+
+    def on_fix(r: Received[GnssFix]) -> None:
+        proc.health.input("fix")
+        pipe.on_fix(r.msg)
+
+    def on_frame(r: Received[CameraFrame]) -> None:
+        nonlocal last_frame_mono
+        proc.health.input("frame")
+        last_frame_mono = time.monotonic()
+        pipe.on_frame(r.msg)
+
+    def on_boxes(r: Received[DetectionBoxes]) -> None:
+        proc.health.input("boxes")
+        for o in pipe.on_boxes(r.msg, time.monotonic_ns()):
+            pub.put(o)
+            proc.health.output("observation")
+
+    # every scan in order (the map needs every sweep); before each, speed and fixes (the sweep is deskewed with
+    # the newest odometry), then the camera's frames and boxes
+    inbox = bus.inbox(LidarScan)
+    scan_sub = inbox.primary(keys.lidar_scan(v, f.lidar), depth=SCAN_DEPTH)
+    for can_name in cfg.can:
+        inbox.side(keys.vehicle_speed(v, can_name), VehicleSpeed, on_speed)
+    for gnss_name in cfg.gnss:
+        inbox.side(keys.gnss_fix(v, gnss_name), GnssFix, on_fix)
+    camera = pipe.camera is not None
+    if camera:
+        inbox.side(keys.camera_frame(v, f.camera), CameraFrame, on_frame, latest=True, depth=4)
+    detector = camera and cfg.detector.enabled
+    if detector:
+        inbox.side(keys.detector_boxes(v, f.camera), DetectionBoxes, on_boxes)
     proc.health.set_device("n/a")
     proc.health.set_state("starting", "waiting for speed and scans")
     log.info(
@@ -77,34 +101,14 @@ def _worker(proc: Process, cfg: Config) -> None:
         f.camera if pipe.camera else None,
         list(cfg.can),
         list(cfg.gnss),
-        box_sub is not None,
+        detector,
     )
     mount_checked = False
     last_status = 0.0
-    last_frame_mono = 0.0
     lag_max_s = 0.0  # newest scan's stamp to its processing (host clock): how far behind the sweeps it ran
     while proc.running:
         proc.progress()
-        for ss in speed_subs:
-            for r in ss.drain():
-                proc.health.input("speed")
-                pipe.on_speed(r.msg)
-        for fs in fix_subs:
-            for rf in fs.drain():
-                proc.health.input("fix")
-                pipe.on_fix(rf.msg)
-        if frame_sub is not None:
-            for rc in frame_sub.drain():
-                proc.health.input("frame")
-                last_frame_mono = time.monotonic()
-                pipe.on_frame(rc.msg)
-        if box_sub is not None:
-            for rb in box_sub.drain():
-                proc.health.input("boxes")
-                for o in pipe.on_boxes(rb.msg, time.monotonic_ns()):
-                    pub.put(o)
-                    proc.health.output("observation")
-        rs = scan_sub.recv(timeout=SCAN_WAIT_S)
+        rs = inbox.next(SCAN_WAIT_S)
         if rs is not None:
             proc.health.input("scan")
             lag_max_s = max(lag_max_s, (time.time_ns() - rs.msg.stamp_ns) / 1e9)
@@ -129,10 +133,8 @@ def _worker(proc: Process, cfg: Config) -> None:
         now = time.monotonic()
         if now - last_status >= STATUS_PERIOD_S:
             last_status = now
-            _status(
-                proc, pipe, mount_checked, now - last_frame_mono if frame_sub is not None else None, scan_sub.dropped
-            )
-    drained = _drain_backlog(proc, pipe, scan_sub, pub)
+            _status(proc, pipe, mount_checked, now - last_frame_mono if camera else None, scan_sub.dropped)
+    drained = _drain_backlog(proc, pipe, inbox, pub)
     c = pipe.counters
     log.info(
         "fusion stopping: sweeps=%d (%d of them buffered, processed at stop) scans_dropped=%d lag_max=%.2fs "
@@ -149,15 +151,13 @@ def _worker(proc: Process, cfg: Config) -> None:
     )
 
 
-def _drain_backlog(
-    proc: Process, pipe: FusionPipeline, scan_sub: Subscription[LidarScan], pub: Publication[Observation]
-) -> int:
+def _drain_backlog(proc: Process, pipe: FusionPipeline, inbox: Inbox[LidarScan], pub: Publication[Observation]) -> int:
     """At stop, the scans already received and not yet processed (the service ran behind): processed while
     STOP_DRAIN_S lasts, so a pothole the vehicle has just passed is still measured. The number processed."""
     deadline = time.monotonic() + STOP_DRAIN_S
     n = 0
     while time.monotonic() < deadline:
-        rs = scan_sub.recv(timeout=0)
+        rs = inbox.next(0)
         if rs is None:
             break
         n += 1

@@ -12,23 +12,23 @@ import argparse
 import logging
 import time
 from collections import OrderedDict
-from typing import Any
 
 import numpy as np
 
 from edge import keys
-from edge.bus import Subscription
+from edge.bus import Received
 from edge.config import Config
 from edge.messages import CameraFrame, DetectionBoxes, Observation, VehicleSpeed
+from edge.messages.frame_decode import FrameDecodeError, frame_image
+from edge.processes import process_name
 from edge.runtime import Process, run_process
-from services.detector import FrameError, frame_image
 from services.mono_pipeline.depth_source import DepthError
 from services.mono_pipeline.observation import to_observation
 from services.mono_pipeline.pipeline import MonoPipeline
 
 log = logging.getLogger("services.mono")
 
-PROCESS_NAME = "service-mono"
+PROCESS = process_name("mono")
 RECV_TIMEOUT_S = 0.2
 BOX_WAIT_S = 0.05  # how long a frame waits for its detector boxes when the detector is running
 
@@ -40,11 +40,13 @@ class MonoService:
         cfg = proc.cfg
         bus = proc.require_bus()
         cam = cfg.mono.camera
-        self.frames = bus.subscribe(
-            keys.camera_frame(proc.vehicle, cam), CameraFrame, latest=True, depth=cfg.mono.max_gap_frames + 2
-        )  # the newest few: earlier frames too
-        self.boxes = bus.subscribe(keys.detector_boxes(proc.vehicle, cam), DetectionBoxes, depth=64)
-        self.speeds = [bus.subscribe(keys.vehicle_speed(proc.vehicle, n), VehicleSpeed, depth=256) for n in cfg.can]
+        # frames wait; speed, then boxes, are handled before each frame (and while a frame waits for its boxes)
+        self.inbox = bus.inbox(CameraFrame)
+        frames = keys.camera_frame(proc.vehicle, cam)
+        self.inbox.primary(frames, latest=True, depth=cfg.mono.max_gap_frames + 2)  # the newest few: earlier too
+        for n in cfg.can:
+            self.inbox.side(keys.vehicle_speed(proc.vehicle, n), VehicleSpeed, self.on_speed, depth=256)
+        self.inbox.side(keys.detector_boxes(proc.vehicle, cam), DetectionBoxes, self.on_boxes, depth=64)
         self.pub = bus.publisher(keys.observation(proc.vehicle, "mono"), Observation, latest=False)
         self.detector_on = cfg.detector.enabled and bool(cfg.detector.model)
         self.box_cache: OrderedDict[int, np.ndarray] = OrderedDict()
@@ -55,27 +57,24 @@ class MonoService:
         self.last_frame_seq: int | None = None
         self.last_clock = "host"
 
-    def drain_side_inputs(self) -> None:
-        for sub in self.speeds:
-            for r in sub.drain():
-                self.pipe.push_speed(r.msg.stamp_ns, r.msg.speed_mps, r.msg.yaw_rate_rps)
-                self.proc.health.input("speed")
-        for rb in self.boxes.drain():
-            self.proc.health.input("boxes")
-            try:
-                self.box_cache[rb.msg.stamp_ns] = rb.msg.boxes.to_numpy().reshape(-1, 4)
-            except ValueError as exc:
-                self.proc.health.error("boxes", f"{rb.key}: {exc}")
-            while len(self.box_cache) > 32:
-                self.box_cache.popitem(last=False)
+    def on_speed(self, r: Received[VehicleSpeed]) -> None:
+        self.pipe.push_speed(r.msg.stamp_ns, r.msg.speed_mps, r.msg.yaw_rate_rps)
+        self.proc.health.input("speed")
+
+    def on_boxes(self, rb: Received[DetectionBoxes]) -> None:
+        self.proc.health.input("boxes")
+        try:
+            self.box_cache[rb.msg.stamp_ns] = rb.msg.boxes.to_numpy().reshape(-1, 4)
+        except ValueError as exc:
+            self.proc.health.error("boxes", f"{rb.key}: {exc}")
+        while len(self.box_cache) > 32:
+            self.box_cache.popitem(last=False)
 
     def boxes_for(self, stamp_ns: int) -> np.ndarray | None:
+        """The detector's boxes of the frame at ``stamp_ns``, waiting up to BOX_WAIT_S for them to arrive."""
         if not self.detector_on:
             return None
-        deadline = time.monotonic() + BOX_WAIT_S
-        while stamp_ns not in self.box_cache and time.monotonic() < deadline:
-            time.sleep(0.005)
-            self.drain_side_inputs()
+        self.inbox.drain_until(lambda: stamp_ns in self.box_cache, BOX_WAIT_S)
         return self.box_cache.get(stamp_ns)
 
     def handle(self, frame: CameraFrame) -> None:
@@ -83,9 +82,9 @@ class MonoService:
         self.last_clock = frame.clock
         try:
             img = frame_image(frame)
-        except (FrameError, ValueError) as exc:
-            self.proc.health.error("frame", f"{frame.source} seq {frame.seq}: {exc}")
-            log.warning("bad frame source=%s seq=%d error=%s", frame.source, frame.seq, exc)
+        except FrameDecodeError as exc:
+            self.proc.health.error("frame", str(exc))
+            log.warning("bad frame source=%s seq=%d error=%s", exc.source, exc.seq, exc.reason)
             return
         if self.pipe.speed_at(frame.stamp_ns) is None:
             self.proc.health.input("frames_without_speed")
@@ -113,7 +112,7 @@ class MonoService:
                 track,
                 status,
                 seq=self.seq,
-                source=PROCESS_NAME,
+                source=PROCESS,
                 clock=frame.clock,
                 recv_mono_ns=frame.recv_mono_ns,
                 method=self.method,
@@ -139,24 +138,20 @@ class MonoService:
         log.info("mono running camera=%s depth=%s", self.pipe.cfg.camera, self.pipe.cfg.depth)
         while self.proc.running:
             self.proc.progress()
-            self.drain_side_inputs()
-            got = self.frames.recv(timeout=RECV_TIMEOUT_S)
+            got = self.inbox.next(RECV_TIMEOUT_S)
             if got is not None:
-                newer = [r.msg for r in self.frames.drain()]
+                newer = [r.msg for r in self.inbox.buffered()]
                 self.count_skipped([got.msg, *newer])
                 for older in [got.msg, *newer][:-1]:  # not processed (busy) but kept as earlier frames
                     try:
                         self.pipe.remember(frame_image(older), older.stamp_ns)
-                    except (FrameError, ValueError) as exc:
-                        self.proc.health.error("frame", f"{older.source} seq {older.seq}: {exc}")
+                    except FrameDecodeError as exc:
+                        self.proc.health.error("frame", str(exc))
                     self.proc.health.input("frames_not_processed")
-                self.drain_side_inputs()
+                self.inbox.drain()
                 self.handle(([got.msg, *newer])[-1])
-            subs: list[Subscription[Any]] = [self.frames, self.boxes, *self.speeds]
-            for sub in subs:
-                if sub.decode_errors:
-                    self.proc.health.error("decode", sub.last_error, sub.decode_errors)
-                    sub.decode_errors = 0
+            for last_error, n in self.inbox.new_decode_errors():
+                self.proc.health.error("decode", last_error, n)
             self.update_status()
         self.publish_open_tracks()
 
@@ -176,7 +171,7 @@ class MonoService:
                 track,
                 status,
                 seq=self.seq,
-                source=PROCESS_NAME,
+                source=PROCESS,
                 clock=self.last_clock,
                 recv_mono_ns=time.monotonic_ns(),
                 method=self.method,
@@ -198,11 +193,11 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     except DepthError as exc:
         from edge.logs import setup_logging
 
-        setup_logging(PROCESS_NAME, level)
+        setup_logging(PROCESS, level)
         log.error("mono not started: %s", exc)
         return 1
 
     def worker(proc: Process) -> None:
         MonoService(proc, pipe).loop()
 
-    return run_process(PROCESS_NAME, cfg, worker, log_level=level)
+    return run_process(PROCESS, cfg, worker, log_level=level)

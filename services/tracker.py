@@ -1,8 +1,8 @@
 """`pothole service tracker`: observations, fixes and speed in; alerts, potholes and queue records out.
 
-A thin loop around services/tracking/engine.py: it subscribes, drains fixes/speed/time before each
-observation wait (so an observation is placed with the newest pose), ticks the engine, and at stop makes
-every open track final. The queue path is [queue].path unless --queue overrides it.
+A thin loop around services/tracking/engine.py: its inbox drains fixes/speed/time before each observation
+(so an observation is placed with the newest pose), it ticks the engine, and at stop makes every open track
+final. The queue path is [queue].path unless --queue overrides it.
 """
 
 from __future__ import annotations
@@ -16,8 +16,10 @@ from pathlib import Path
 import msgspec
 
 from edge import keys
+from edge.bus import Inbox, Received
 from edge.config import Config, to_toml
 from edge.messages import Alert, GnssFix, Observation, Pothole, TimeStatus, VehicleSpeed
+from edge.processes import process_name
 from edge.queue import Queue, QueueError
 from edge.queue.store import SOFTWARE_VERSION
 from edge.runtime import Process, run_process
@@ -25,7 +27,7 @@ from services.tracking.engine import ProvenanceBase, TrackerEngine
 
 log = logging.getLogger("services.tracker")
 
-PROCESS = "service-tracker"
+PROCESS = process_name("tracker")
 OBS_WAIT_S = 0.02
 TICK_S = 0.1
 
@@ -79,35 +81,18 @@ def _worker(proc: Process, cfg: Config, queue_path: str) -> None:
         publish_pothole=pothole_pub.put,
         health=proc.health,
     )
-    obs_subs = [bus.subscribe(keys.observation(v, p), Observation) for p in ("fusion", "mono")]
-    fix_subs = [bus.subscribe(keys.gnss_fix(v, g), GnssFix) for g in cfg.gnss]
-    time_subs = [bus.subscribe(keys.gnss_time(v, g), TimeStatus) for g in cfg.gnss]
-    speed_subs = [bus.subscribe(keys.vehicle_speed(v, c), VehicleSpeed) for c in cfg.can]
+    inbox = _inbox(proc, cfg, engine)
     proc.health.set_device("n/a")
     log.info("tracking drive=%s gnss=%s can=%s", engine.drive_id, list(cfg.gnss), list(cfg.can))
     last_tick = 0.0
     try:
         while proc.running:
             proc.progress()
-            for s in fix_subs:
-                for r in s.drain():
-                    proc.health.input("fix")
-                    engine.on_fix(r.msg)
-            for ss in speed_subs:
-                for rs in ss.drain():
-                    proc.health.input("speed")
-                    engine.on_speed(rs.msg)
-            for ts in time_subs:
-                for rt in ts.drain():
-                    engine.on_time(rt.msg)
-            got = False
-            for i, os_ in enumerate(obs_subs):
-                ro = os_.recv(timeout=OBS_WAIT_S if i == 0 and not got else 0)
-                while ro is not None:
-                    got = True
-                    proc.health.input("observation")
-                    engine.on_observation(ro.msg)
-                    ro = os_.recv(timeout=0)
+            ro = inbox.next(OBS_WAIT_S)
+            while ro is not None:  # every observation buffered, then the tick
+                proc.health.input("observation")
+                engine.on_observation(ro.msg)
+                ro = inbox.next(0)
             now = time.monotonic()
             if now - last_tick >= TICK_S:
                 engine.tick()
@@ -126,6 +111,31 @@ def _worker(proc: Process, cfg: Config, queue_path: str) -> None:
             c.pending_writes,
         )
         queue.close()
+
+
+def _inbox(proc: Process, cfg: Config, engine: TrackerEngine) -> Inbox[Observation]:
+    """Both pipelines' observations (in arrival order), each after the fixes, speed and time status that came
+    before it (an observation is placed with the newest pose)."""
+    v = cfg.vehicle.id
+    inbox = proc.require_bus().inbox(Observation)
+    for p in ("fusion", "mono"):
+        inbox.primary(keys.observation(v, p))
+
+    def on_fix(r: Received[GnssFix]) -> None:
+        proc.health.input("fix")
+        engine.on_fix(r.msg)
+
+    def on_speed(r: Received[VehicleSpeed]) -> None:
+        proc.health.input("speed")
+        engine.on_speed(r.msg)
+
+    for g in cfg.gnss:
+        inbox.side(keys.gnss_fix(v, g), GnssFix, on_fix)
+    for c in cfg.can:
+        inbox.side(keys.vehicle_speed(v, c), VehicleSpeed, on_speed)
+    for g in cfg.gnss:
+        inbox.side(keys.gnss_time(v, g), TimeStatus, lambda r: engine.on_time(r.msg))
+    return inbox
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:
