@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from edge.config import load_config, shipped_config_path
-from edge.frames import camera_matrix, extrinsic_rt, vehicle_to_optical
+from edge.transforms import camera_matrix, extrinsic_rt, vehicle_to_optical
 from tools.calibrate import solve_lidar_camera
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -143,7 +143,7 @@ HELD_OUT_POSE = (4.2, 0.4, 1.15, -12.0, 15.0, 4.0)  # not used to calibrate: the
 
 def _board_frame(pose: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(R board -> vehicle, board origin = first inner corner in the vehicle frame)."""
-    from edge.frames import rpy_matrix
+    from edge.transforms import rpy_matrix
 
     x, y, z, yaw, pitch, roll = pose
     base = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: board x, y, z in vehicle
@@ -430,13 +430,13 @@ def test_board_calibration_names_the_file_and_pose_it_cannot_use(board_dir: Path
 
 
 def test_plane_to_plane_solve_is_exact_on_noiseless_planes_and_refuses_one_axis_turns() -> None:
-    from edge.frames import rpy_matrix
     from edge.geometry.board_calibration import (
         DegenerateNormalsError,
         check_normals,
         rotation_from_normals,
         translation_from_distances,
     )
+    from edge.transforms import rpy_matrix
 
     rng = np.random.default_rng(4)
     r = rpy_matrix(0.3, -0.2, 1.1)

@@ -146,7 +146,7 @@ def _truth_area_px(dr: Drive, j: int, stamp_ns: int) -> float:
 
 
 def test_the_pipelines_projector_agrees_with_the_renderer(drive: Drive) -> None:
-    """edge/frames.py's vehicle -> optical transform and K (what the pipeline projects with) against the camera
+    """edge/transforms.py's vehicle -> optical transform and K (what the pipeline projects with) against the camera
     model the frames are rendered with; the pipeline's flat vehicle frame ignores the body's pitch and heave."""
     cam = drive.d.cfg.camera[drive.d.cfg.fusion.camera]
     proj = Projector(cam)

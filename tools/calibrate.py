@@ -32,7 +32,7 @@ import numpy as np
 
 from edge.cli.common import CliError, config_from, fail
 from edge.config.schema import CameraConfig, Config
-from edge.frames import OPTICAL_FROM_BODY, camera_matrix, dist_coeffs, extrinsic_rt, rpy_from_matrix, rpy_matrix
+from edge.transforms import OPTICAL_FROM_BODY, camera_matrix, dist_coeffs, extrinsic_rt, rpy_from_matrix, rpy_matrix
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -9,7 +9,7 @@ cached (2.8 MB each) so that several runs over the same drive render each frame 
 
 Ground truth in the image: :meth:`CameraFeed.project_world` projects world points with the renderer's own
 camera model (the true 3-D body pose, the body-frame ray [1, -(u - cx) / fx, -(v - cy) / fy]), independent of
-edge/frames.py's optical-frame transform that the pipeline uses, and :func:`pothole_outline` gives a simulated
+edge/transforms.py's optical-frame transform that the pipeline uses, and :func:`pothole_outline` gives a simulated
 pothole's rim as world points on the road.
 """
 

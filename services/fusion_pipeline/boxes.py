@@ -7,6 +7,7 @@ XY clustering, hull depth, area, volume). A measured box next to a geometric can
 confidence, method "profile+box"); a box with no geometric support becomes a camera-only candidate, published
 as an observation with method "box-kmeans" (when its points measured a hole) or "camera-only" (position: the
 road-plane point seen at the box's centre column, a quarter of its height above its bottom edge; no depth).
+The view sees the pipeline only through a :class:`BoxContext` (what one message of boxes needs of it).
 
 The k-means split finds two elevation clusters in any set of points: on flat road the map's cells (a few
 millimetres of noise, ring-to-ring offsets near the vehicle) split into a "surface" and a "hole" 10-20 mm
@@ -17,26 +18,41 @@ split is flat road as far as the points can tell (k-means on flat road's noise s
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from edge.config.schema import CameraConfig
 from edge.geometry.errors import GeometryError
 from edge.geometry.fusion_measure import FusionMeasurement, measure_box_points
-from edge.messages import Array, CameraFrame, DetectionBoxes, Observation
+from edge.messages import Array, CameraFrame, Clock, DetectionBoxes, Observation
+from services.fusion_pipeline.detect import Candidate, Candidates
 from services.fusion_pipeline.egomotion import Odometry, compose, inverse
 from services.fusion_pipeline.evidence import FrameBuffer, Projector, best_crop
-
-if TYPE_CHECKING:
-    from services.fusion_pipeline.detect import Candidate
-    from services.fusion_pipeline.pipeline import FusionPipeline
+from services.fusion_pipeline.local_map import LocalMap
 
 VIEW_X_M = (3.0, 25.0)
 VIEW_HALF_WIDTH_M = 4.0
 SUPPORT_GATE_M = 0.8
 BOX_REPORT_DEPTH_M = 0.022
+
+
+@dataclass(frozen=True)
+class BoxContext:
+    """What the camera view needs of the pipeline around it to turn one DetectionBoxes message into observations,
+    and nothing more: the odometry and the local map to measure the boxes against, the geometric candidates a box
+    can confirm, the newest sweep the observations are stated at, and where their sequence numbers come from."""
+
+    odo: Odometry  # read: the pose at the boxes' stamp
+    map: LocalMap  # read: the cells in view
+    candidates: Candidates  # a box near one confirms it (its box_support counts up)
+    pose: tuple[float, float, float]  # odometry pose at the newest sweep: observations are in its vehicle frame
+    stamp_ns: int  # that sweep's reference time: the observations' stamp
+    sweep_stamp_ns: int | None  # the newest sweep's own stamp
+    clock: Clock  # the LiDAR's clock (the observations' stamps are on it)
+    source: str
+    next_seq: Callable[[], int]  # the next observation seq, shared with the pipeline's geometric observations
 
 
 @dataclass
@@ -82,14 +98,14 @@ class CameraView:
             cand.evidence_stamp_ns = stamp
         return jpeg, stamp
 
-    def on_boxes(self, msg: DetectionBoxes, pipe: FusionPipeline, mono_ns: int) -> list[Observation]:
+    def on_boxes(self, msg: DetectionBoxes, ctx: BoxContext, mono_ns: int) -> list[Observation]:
+        """The camera-only observations of one message's boxes; the boxes near a geometric candidate confirm it."""
         boxes = msg.boxes.to_numpy().reshape(-1, 4)
         if boxes.shape[0] == 0:
             return []
-        odo = pipe.odo
-        px, py, pyaw = odo.pose_at(msg.stamp_ns)
+        px, py, pyaw = ctx.odo.pose_at(msg.stamp_ns)
         pose = (float(px[0]), float(py[0]), float(pyaw[0]))
-        cells = self._cells(pipe, pose)
+        cells = self._cells(ctx.map, pose)
         uv, front = self.proj.project(cells) if cells.shape[0] else (np.zeros((0, 2)), np.zeros(0, bool))
         out: list[Observation] = []
         for b in boxes:
@@ -112,20 +128,19 @@ class CameraView:
                     continue
                 vx, vy = g
             ox, oy = compose(pose, np.array([vx]), np.array([vy]))
-            cand = pipe.candidates.nearest(float(ox[0]), float(oy[0]), SUPPORT_GATE_M)
+            cand = ctx.candidates.nearest(float(ox[0]), float(oy[0]), SUPPORT_GATE_M)
             if cand is not None:
                 cand.box_support += 1
                 self.boxes_confirmed += 1
                 continue
-            out.append(self._camera_only(float(ox[0]), float(oy[0]), meas, msg, pipe, mono_ns))
+            out.append(self._camera_only(float(ox[0]), float(oy[0]), meas, msg, ctx, mono_ns))
         return out
 
-    def _cells(self, pipe: FusionPipeline, pose: tuple[float, float, float]) -> np.ndarray:
+    def _cells(self, m: LocalMap, pose: tuple[float, float, float]) -> np.ndarray:
         """Map cells in view (vehicle frame at ``pose``), as points: cell centre and mean height."""
         cx = np.array([VIEW_X_M[0], VIEW_X_M[0], VIEW_X_M[1], VIEW_X_M[1]])
         cy = np.array([-VIEW_HALF_WIDTH_M, VIEW_HALF_WIDTH_M, -VIEW_HALF_WIDTH_M, VIEW_HALF_WIDTH_M])
         ox, oy = compose(pose, cx, cy)
-        m = pipe.map
         ix0, iy0 = m.cell_of(float(ox.min()), float(oy.min()))
         ix1, iy1 = m.cell_of(float(ox.max()), float(oy.max()))
         win = m.window(ix0, iy0, ix1 - ix0 + 1, iy1 - iy0 + 1)
@@ -143,7 +158,7 @@ class CameraView:
         oy: float,
         fm: FusionMeasurement | None,
         msg: DetectionBoxes,
-        pipe: FusionPipeline,
+        ctx: BoxContext,
         mono_ns: int,
     ) -> Observation:
         near = min(self.camera_only, key=lambda c: float(np.hypot(c.x - ox, c.y - oy)), default=None)
@@ -155,14 +170,13 @@ class CameraView:
             self._next += 1
             self.camera_only.append(co)
             del self.camera_only[:-100]
-        vx, vy = inverse(pipe.last_pose, np.array([ox]), np.array([oy]))
-        pipe.seq += 1
+        vx, vy = inverse(ctx.pose, np.array([ox]), np.array([oy]))
         return Observation(
-            stamp_ns=pipe.last_t_ref_ns,
+            stamp_ns=ctx.stamp_ns,
             recv_mono_ns=mono_ns,
-            seq=pipe.seq,
-            source=pipe.source,
-            clock=pipe.lidar_clock or "host",
+            seq=ctx.next_seq(),
+            source=ctx.source,
+            clock=ctx.clock,
             pipeline="fusion",
             track_id=co.track_id,
             status="provisional",
@@ -180,6 +194,6 @@ class CameraView:
             severity_astm=fm.severity_astm if fm else None,
             confidence=0.3 if fm is None else 0.45,
             coverage=0.0,
-            newest_sweep_stamp_ns=pipe.last_sweep_stamp_ns,
+            newest_sweep_stamp_ns=ctx.sweep_stamp_ns,
             newest_frame_stamp_ns=msg.stamp_ns,
         )

@@ -18,8 +18,9 @@ import cv2
 import numpy as np
 
 from edge.config.schema import CameraConfig
-from edge.frames import camera_matrix, dist_coeffs, vehicle_to_optical
 from edge.messages import CameraFrame
+from edge.messages.frame_decode import FrameDecodeError, frame_image
+from edge.transforms import camera_matrix, dist_coeffs, vehicle_to_optical
 from services.fusion_pipeline.egomotion import Odometry, inverse
 
 MIN_AREA_PX = 256.0  # the outline's projected area at least (16 x 16 pixels) for a frame to be evidence
@@ -55,16 +56,6 @@ class Projector:
         return uv, front
 
 
-def decode_frame(msg: CameraFrame) -> np.ndarray | None:
-    img = msg.image.to_numpy()
-    if msg.encoding == "jpeg":
-        out = cv2.imdecode(np.asarray(img, dtype=np.uint8), cv2.IMREAD_COLOR)
-        return None if out is None else np.asarray(out)
-    if img.ndim != 3 or img.shape[2] != 3:
-        return None
-    return np.asarray(img)
-
-
 class FrameBuffer:
     def __init__(self, buffer_s: float = 1.5, keep_every: int = 3) -> None:
         self.buffer_ns = int(buffer_s * 1e9)
@@ -77,9 +68,10 @@ class FrameBuffer:
         self._n += 1
         if (self._n - 1) % self.keep_every:
             return None
-        img = decode_frame(msg)
-        if img is None:
-            self.bad += 1
+        try:
+            img = frame_image(msg)
+        except FrameDecodeError:
+            self.bad += 1  # counted, not raised: a bad frame is no evidence and must not stop the sweeps
             return None
         pose = None
         if odo.ready:

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.config.schema import Config
-from edge.frames import extrinsic_rt
 from edge.messages import CameraFrame, Clock, DetectionBoxes, GnssFix, LidarScan, Observation, VehicleSpeed
+from edge.transforms import extrinsic_rt
 from services.fusion_pipeline import observation
-from services.fusion_pipeline.boxes import CameraView
+from services.fusion_pipeline.boxes import BoxContext, CameraView
 from services.fusion_pipeline.deskew import Crop, deskew
 from services.fusion_pipeline.detect import Candidate, Candidates, DetectConfig, Detection, detect
 from services.fusion_pipeline.egomotion import Odometry, compose, inverse
@@ -144,7 +144,26 @@ class FusionPipeline:
     def on_boxes(self, msg: DetectionBoxes, mono_ns: int = 0) -> list[Observation]:
         if self.camera is None or not self.odo.ready:
             return []
-        return self.camera.on_boxes(msg, self, mono_ns)
+        return self.camera.on_boxes(msg, self._box_context(), mono_ns)
+
+    def _box_context(self) -> BoxContext:
+        """What the camera view may see of this pipeline while it handles one message of boxes."""
+        return BoxContext(
+            odo=self.odo,
+            map=self.map,
+            candidates=self.candidates,
+            pose=self.last_pose,
+            stamp_ns=self.last_t_ref_ns,
+            sweep_stamp_ns=self.last_sweep_stamp_ns,
+            clock=self.lidar_clock or "host",
+            source=self.source,
+            next_seq=self._next_seq,
+        )
+
+    def _next_seq(self) -> int:
+        """The seq of the next observation out (geometric or camera-only: one sequence)."""
+        self.seq += 1
+        return self.seq
 
     def _error(self, kind: str, message: str) -> None:
         self.errors.append((kind, message))
@@ -270,13 +289,12 @@ class FusionPipeline:
         if self.camera is not None and name == "final":
             evidence, frame_ns = self.camera.evidence(cand, self.odo, now_ns=self.last_t_ref_ns)
         cand.published += 1
-        self.seq += 1
         return observation.build(
             cand,
             pose_ref=self.last_pose,
             stamp_ns=self.last_t_ref_ns,
             mono_ns=mono_ns,
-            seq=self.seq,
+            seq=self._next_seq(),
             source=self.source,
             clock=clock,
             sweep_stamp_ns=self.last_sweep_stamp_ns or self.last_t_ref_ns,

@@ -1,7 +1,7 @@
 """The pinhole camera on the vehicle: pixel rays, where they meet the road plane, projection.
 
 Vehicle frame (x forward, y left, z up, origin on the ground under the rear axle) and the extrinsic
-convention of edge/frames.py. Lens distortion is not modelled here: frames are taken as undistorted.
+convention of edge/transforms.py. Lens distortion is not modelled here: frames are taken as undistorted.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.config.schema import CameraConfig
-from edge.frames import camera_matrix, vehicle_to_optical
+from edge.transforms import camera_matrix, vehicle_to_optical
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,11 @@
-"""The tracker's state machine: pose, open tracks, known potholes around, alerts, writes to the queue.
+"""The tracker's state machine: pose, open tracks, alerts; it coordinates the known potholes, the record
+builder and the pending writes.
 
 No bus here: the process loop (services/tracker.py) feeds messages in and hands publish callbacks over,
 so this runs the same under a test. "Now" is data time: the newest stamp seen (fix, speed, observation),
-so a replay at any rate behaves as the drive did.
+so a replay at any rate behaves as the drive did. The parts: services/tracking/known.py (the stored potholes
+around, their "known" alerts and "not seen" passes), services/tracking/record.py (a finished track -> the
+record, pure), services/tracking/pending.py (writes kept in memory while the queue cannot take them).
 """
 
 from __future__ import annotations
@@ -17,48 +20,29 @@ from dataclasses import dataclass, field
 from edge.config.schema import TrackerConfig
 from edge.health import HealthTracker
 from edge.messages import Alert, GnssFix, Observation, Pothole, TimeStatus, VehicleSpeed
-from edge.queue import DriveTrack, ObservationRow, PotholeRecord, Provenance, Queue, QueueError, QueueFullError
-from edge.queue.store import MEASUREMENT_FIELDS, StoredPothole
-from services.tracking.alerts import AlertSpec, known_pothole_alert, new_pothole_alert
+from edge.queue import DriveTrack, Queue
+from services.tracking.alerts import AlertSpec, new_pothole_alert
 from services.tracking.associate import Associator, Track
-from services.tracking.fuse import SEVERITY_RANK, Fused, fuse, merge_position, observation_severity
+from services.tracking.fuse import SEVERITY_RANK, observation_severity
 from services.tracking.georef import PlacedObservation, place
+from services.tracking.known import KnownAlert, KnownPotholes
+from services.tracking.pending import PendingWrites
 from services.tracking.pose import PoseEstimator
+from services.tracking.record import (
+    ProvenanceBase,
+    TrackRecord,
+    build_record,
+    fuse_track,
+    provenance,
+    unconfirmed_previews,
+)
+
+__all__ = ["ProvenanceBase", "TrackerEngine"]
 
 log = logging.getLogger("services.tracker")
 
 MAX_PENDING_OBS = 10_000
-KNOWN_REFRESH_S = 2.0
-RETRY_S = 2.0
 DRIVE_TRACK_FLUSH_POINTS = 30
-# methods whose provisional observations preview a final measurement of the same pipeline (the fusion
-# profile chain measures every candidate again once it is passed); camera-only candidates stay provisional
-PREVIEW_METHODS = frozenset({"profile", "profile+box"})
-
-
-@dataclass
-class ProvenanceBase:
-    software_version: str
-    config_hash: str
-    calibration_hash: str
-    model_hash: str
-
-
-@dataclass
-class _Known:
-    pothole: StoredPothole
-    east_m: float
-    north_m: float
-    in_view: bool = False
-    alerted: bool = False
-    passed_ns: int | None = None  # data time at which the vehicle was first far enough past it
-
-
-@dataclass
-class _PendingWrite:
-    describe: str
-    attempt: Callable[[], None]
-    last_try_mono: float = 0.0
 
 
 @dataclass
@@ -74,6 +58,8 @@ class Counters:
 
 
 class TrackerEngine:
+    """The tracker of one drive: messages in (on_*), tick() every so often, flush() at stop."""
+
     def __init__(
         self,
         tcfg: TrackerConfig,
@@ -105,11 +91,8 @@ class TrackerEngine:
         self.now_ns = 0
         self.synced: bool | None = None
         self.pending_obs: list[Observation] = []
-        self.pending_writes: list[_PendingWrite] = []
-        self.known: dict[str, _Known] = {}
-        self.claimed: set[str] = set()  # known potholes matched by a track in this drive
-        self._known_refreshed_ns = 0
-        self._known_centre: tuple[float, float] | None = None
+        self.writes = PendingWrites(self.health)
+        self.known = KnownPotholes(tcfg, queue, self.health)
         self._track_points: list[tuple[int, float, float]] = []
         self._last_track_point_ns = 0
         self._alert_seq = 0
@@ -235,7 +218,7 @@ class TrackerEngine:
 
     def tick(self) -> None:
         """Finalise passed tracks, account known potholes (alerts, not seen), drive track, retries."""
-        self._retry_pending()
+        self._retry_writes()
         pose = self.pose.pose_at(self.now_ns) if self.pose.ready else None
         if pose is None:
             return
@@ -252,35 +235,13 @@ class TrackerEngine:
                 done.append(t.id)
         for tid in done:
             self._finalise(self.assoc.pop(tid))
-        self._refresh_known(pose.east_m, pose.north_m)
-        for k in list(self.known.values()):
-            x, y = pose.to_vehicle(k.east_m, k.north_m)
-            if self.cfg.view_min_x_m <= x <= self.cfg.view_max_x_m and abs(y) <= self.cfg.view_half_width_m:
-                k.in_view = True
-            if not k.alerted and k.pothole.status == "active":
-                spec = known_pothole_alert(
-                    pose,
-                    k.east_m,
-                    k.north_m,
-                    k.pothole.severity_fhwa,
-                    k.pothole.uuid,
-                    horizon_s=self.cfg.alert_horizon_s,
-                    min_severity=self.cfg.alert_min_severity,
-                    path_half_width_m=self.cfg.path_half_width_m,
-                )
-                if spec is not None:
-                    k.alerted = True
-                    self._emit(spec, None, latlon=(k.pothole.lat_deg, k.pothole.lon_deg))
-            if x < -(self.cfg.pass_margin_m + self.cfg.gate_m + 1.0):
-                if k.passed_ns is None:
-                    k.passed_ns = self.now_ns
-                if self.now_ns - k.passed_ns < late_ns:
-                    continue  # the tracks that may claim it are held open as long (late observations)
-                if k.in_view and k.pothole.uuid not in self.claimed and not self._open_track_near(k):
-                    self._not_seen(k)
-                k.in_view = False
-                k.alerted = False
-                k.passed_ns = None
+        assert self.pose.frame is not None
+        self.known.refresh(self.pose.frame, pose.east_m, pose.north_m, self.now_ns, self.pose.latest_speed())
+        for d in self.known.step(pose, self.now_ns, late_ns, self._open_track_near):
+            if isinstance(d, KnownAlert):
+                self._emit(d.spec, None, latlon=d.latlon)
+            else:
+                self._not_seen(d.uuid)
         if self.now_ns - self._last_track_point_ns >= int(self.cfg.drive_track_period_s * 1e9) and self.pose.frame:
             la, lo, _ = self.pose.frame.to_wgs84(pose.east_m, pose.north_m)
             self._track_points.append((self.now_ns, la, lo))
@@ -299,67 +260,16 @@ class TrackerEngine:
         """At stop: every open track is final, the drive track is written, pending writes tried once more."""
         for tid in list(self.assoc.tracks):
             self._finalise(self.assoc.pop(tid))
-        for k in self.known.values():  # passed, still waiting out the late window: decided now
-            if k.passed_ns is not None and k.in_view and k.pothole.uuid not in self.claimed:
-                self._not_seen(k)
-                k.passed_ns = None
+        for d in self.known.undecided():  # passed, still waiting out the late window: decided now
+            self._not_seen(d.uuid)
         self._flush_drive_track()
-        for w in self.pending_writes:
-            w.last_try_mono = 0.0
-        self._retry_pending()
+        self.writes.retry_now()
+        self.counters.pending_writes = len(self.writes)
 
-    def _open_track_near(self, k: _Known) -> bool:
-        return any(
-            math.hypot(t.east_m - k.east_m, t.north_m - k.north_m) <= self.cfg.gate_m
-            for t in self.assoc.tracks.values()
-        )
-
-    def _refresh_known(self, e: float, n: float) -> None:
-        moved = self._known_centre is None or math.hypot(e - self._known_centre[0], n - self._known_centre[1]) > 50
-        if not moved and self.now_ns - self._known_refreshed_ns < int(KNOWN_REFRESH_S * 1e9):
-            return
-        assert self.pose.frame is not None
-        la, lo, _ = self.pose.frame.to_wgs84(e, n)
-        radius = max(200.0, self.pose.latest_speed() * self.cfg.alert_horizon_s * 2)
-        try:
-            near = self.queue.nearby(la, lo, radius)
-        except QueueError as exc:
-            self.health.error("queue", str(exc))
-            return
-        fresh: dict[str, _Known] = {}
-        for p in near:
-            ke, kn, _ = self.pose.frame.to_enu(p.lat_deg, p.lon_deg)
-            old = self.known.get(p.uuid)
-            fresh[p.uuid] = _Known(p, ke, kn, old.in_view, old.alerted, old.passed_ns) if old else _Known(p, ke, kn)
-        self.known = fresh
-        self._known_refreshed_ns, self._known_centre = self.now_ns, (e, n)
+    def _open_track_near(self, e: float, n: float) -> bool:
+        return any(math.hypot(t.east_m - e, t.north_m - n) <= self.cfg.gate_m for t in self.assoc.tracks.values())
 
     # -- writing -----------------------------------------------------------------------------------
-
-    def _provenance(self, pipelines: list[str], clocks: set[str], georef: str) -> Provenance:
-        synced = self.synced if self.synced is not None else clocks <= {"gnss", "pps"}
-        return Provenance(
-            self.prov.software_version,
-            self.prov.config_hash,
-            self.prov.calibration_hash,
-            self.prov.model_hash,
-            pipelines,
-            ",".join(sorted(clocks)),
-            bool(synced),
-            georef,
-        )
-
-    def _match_known(self, f: Fused) -> _Known | None:
-        best: tuple[float, _Known] | None = None
-        for k in self.known.values():
-            if k.pothole.uuid in self.claimed:
-                continue
-            d = math.hypot(k.east_m - f.east_m, k.north_m - f.north_m)
-            if d <= min(self.cfg.gate_m, 3 * math.hypot(f.sigma_m, k.pothole.position_sigma_m)) and (
-                best is None or d < best[0]
-            ):
-                best = (d, k)
-        return best[1] if best else None
 
     def _replaced(self, track: Track) -> Track:
         """The track with every member placed again with the pose known now: an observation is placed on
@@ -372,112 +282,51 @@ class TrackerEngine:
         return out
 
     def _finalise(self, track: Track) -> None:
-        assert self.pose.frame is not None
-        if track.members and all(m.obs.status != "final" and m.obs.method in PREVIEW_METHODS for m in track.members):
-            # previews of a geometric measurement whose final pass never confirmed it (the pipeline rejected
-            # it at close range): nothing to store
+        """A passed track: its record built (matched to a known pothole, if one) and written."""
+        frame = self.pose.frame
+        assert frame is not None
+        if unconfirmed_previews(track):
             self.counters.extra["unconfirmed_previews"] = self.counters.extra.get("unconfirmed_previews", 0) + 1
             log.debug("track %d dropped: %d provisional observations, no final one", track.id, len(track.members))
             return
         track = self._replaced(track)
         self.counters.placed_dead_reckoning += sum(1 for m in track.members if m.georef == "dead_reckoning")
-        pose_sigma = max(m.sigma_m for m in track.members) if track.members else self.cfg.gnss_sigma_m
-        pose_sigma = math.sqrt(max(0.0, pose_sigma**2 - track.rel_sigma_m**2))
-        f = fuse(track, pose_sigma)
-        lat, lon, _ = self.pose.frame.to_wgs84(f.east_m, f.north_m)
-        if not self.known or self._known_centre is None:
-            self._refresh_known(f.east_m, f.north_m)
-        known = self._match_known(f)
-        sigma = f.sigma_m
-        if known is not None:
-            self.claimed.add(known.pothole.uuid)
-            old = known.pothole
-            lat, lon, sigma = merge_position(old.lat_deg, old.lon_deg, old.position_sigma_m, lat, lon, sigma)
-        rec = PotholeRecord(
-            lat_deg=lat,
-            lon_deg=lon,
-            position_sigma_m=sigma,
-            first_seen_ns=f.first_seen_ns,
-            last_seen_ns=f.last_seen_ns,
-            observations=f.observations,
-            pipelines=f.pipelines,
-            drive_id=self.drive_id,
-            uuid=known.pothole.uuid if known else None,
-            depth_max_m=f.depth_max_m,
-            depth_mean_m=f.depth_mean_m,
-            area_m2=f.area_m2,
-            volume_m3=f.volume_m3,
-            length_m=f.length_m,
-            width_m=f.width_m,
-            severity_fhwa=f.severity_fhwa,
-            severity_astm=f.severity_astm,
-            score=f.score,
-            outline_enu_m=[[round(float(e - f.east_m), 3), round(float(n - f.north_m), 3)] for e, n in track.hull],
+        f = fuse_track(track, self.cfg.gnss_sigma_m)
+        self.known.refresh_if_unread(frame, f.east_m, f.north_m, self.now_ns, self.pose.latest_speed())
+        known = self.known.claim_match(f)
+        built = build_record(track, f, frame, known, drive_id=self.drive_id, base=self.prov, synced=self.synced)
+        self._submit(f"record of track {track.id}", lambda: self._write_record(built))
+
+    def _write_record(self, built: TrackRecord) -> None:
+        rec, f = built.record, built.fused
+        r = self.queue.write(rec, built.rows, built.provenance, built.evidence)
+        rec.uuid = r.uuid
+        kind = "stored" if r.created else "updated"
+        if r.created:
+            self.counters.stored += 1
+        else:
+            self.counters.updated += 1
+        log.info(
+            "%s uuid=%s revision=%d observations=%d severity=%s georef=%s evidence=%s",
+            kind,
+            r.uuid,
+            r.revision,
+            f.observations,
+            rec.severity_fhwa,
+            f.georef,
+            r.evidence_stored,
         )
-        if known is not None:  # a field this pass did not measure keeps its stored value
-            for name in MEASUREMENT_FIELDS:
-                if getattr(rec, name) is None:
-                    setattr(rec, name, getattr(known.pothole, name))
-        rows = []
-        for m in track.members:
-            la, lo, _ = self.pose.frame.to_wgs84(m.east_m, m.north_m)
-            o = m.obs
-            rows.append(
-                ObservationRow(
-                    o.stamp_ns,
-                    o.pipeline,
-                    o.method,
-                    o.status,
-                    o.track_id,
-                    la,
-                    lo,
-                    m.sigma_m,
-                    m.georef,
-                    o.depth_max_m,
-                    o.area_m2,
-                    o.volume_m3,
-                    o.severity_fhwa,
-                    o.confidence,
-                    o.coverage,
-                    o.clock,
-                )
-            )
-        evidence = next((m.obs.evidence_jpeg for m in reversed(track.members) if m.obs.evidence_jpeg), None)
-        prov = self._provenance(f.pipelines, {m.obs.clock for m in track.members}, f.georef)
+        self._publish_pothole(built, r.uuid, kind)
 
-        def attempt() -> None:
-            r = self.queue.write(rec, rows, prov, evidence)
-            rec.uuid = r.uuid
-            kind = "stored" if r.created else "updated"
-            if r.created:
-                self.counters.stored += 1
-            else:
-                self.counters.updated += 1
-            log.info(
-                "%s uuid=%s revision=%d observations=%d severity=%s georef=%s evidence=%s",
-                kind,
-                r.uuid,
-                r.revision,
-                f.observations,
-                rec.severity_fhwa,
-                f.georef,
-                r.evidence_stored,
-            )
-            self._publish_pothole(rec, r.uuid, kind, f)
-
-        self._try_write(f"record of track {track.id}", attempt)
-
-    def _not_seen(self, k: _Known) -> None:
-        uuid = k.pothole.uuid
-        prov = self._provenance([], set(), "gnss")
+    def _not_seen(self, uuid: str) -> None:
+        prov = provenance(self.prov, [], set(), "gnss", self.synced)
 
         def attempt() -> None:
             r = self.queue.record_not_seen(uuid, self.now_ns, self.drive_id, self.cfg.repaired_after_passes, prov)
             self.counters.not_seen += 1
             log.info("not seen uuid=%s revision=%d status=%s", uuid, r.revision, r.status)
 
-        self.claimed.add(uuid)
-        self._try_write(f"not-seen pass of {uuid}", attempt)
+        self._submit(f"not-seen pass of {uuid}", attempt)
 
     def _flush_drive_track(self) -> None:
         if not self._track_points:
@@ -488,49 +337,18 @@ class TrackerEngine:
         def attempt() -> None:
             self.queue.add_drive_track(track)
 
-        self._try_write("drive track", attempt)
+        self._submit("drive track", attempt)
 
-    def _try_write(self, describe: str, attempt: Callable[[], None]) -> None:
-        w = _PendingWrite(describe, attempt)
-        if not self._run_write(w):
-            self.pending_writes.append(w)
-            self.counters.pending_writes = len(self.pending_writes)
+    def _submit(self, describe: str, attempt: Callable[[], None]) -> None:
+        self.writes.submit(describe, attempt)
+        self.counters.pending_writes = len(self.writes)
 
-    def _run_write(self, w: _PendingWrite) -> bool:
-        w.last_try_mono = time.monotonic()
-        try:
-            w.attempt()
-            return True
-        except QueueFullError as exc:
-            self.health.error("queue_full", f"{w.describe} kept in memory, will retry: {exc}")
-            self.health.set_state("degraded", "queue full")
-            log.error(
-                "queue full: %s kept in memory (%d waiting), retrying every %.0f s: %s",
-                w.describe,
-                len(self.pending_writes) + 1,
-                RETRY_S,
-                exc,
-            )
-        except QueueError as exc:
-            self.health.error("queue", f"{w.describe}: {exc}")
-            log.error("queue write failed: %s kept in memory: %s", w.describe, exc)
-        return False
+    def _retry_writes(self) -> None:
+        self.writes.retry()
+        self.counters.pending_writes = len(self.writes)
 
-    def _retry_pending(self) -> None:
-        if not self.pending_writes:
-            return
-        now = time.monotonic()
-        still: list[_PendingWrite] = []
-        for w in self.pending_writes:
-            if still or now - w.last_try_mono < RETRY_S or not self._run_write(w):
-                still.append(w)
-        self.pending_writes = still
-        self.counters.pending_writes = len(still)
-        if not still:
-            self.health.set_state("ok", "queue writable")
-            log.info("queue writable again: every waiting write stored")
-
-    def _publish_pothole(self, rec: PotholeRecord, uuid: str, kind: str, f: Fused) -> None:
+    def _publish_pothole(self, built: TrackRecord, uuid: str, kind: str) -> None:
+        rec, f = built.record, built.fused
         msg = Pothole(
             stamp_ns=f.last_seen_ns,
             recv_mono_ns=time.monotonic_ns(),

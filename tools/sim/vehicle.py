@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import bilinear, lfilter, lfilter_zi
 
-from edge.frames import rpy_matrix  # re-exported: the one definition of extrinsics
+from edge.transforms import rpy_matrix  # re-exported: the one definition of extrinsics
 from tools.sim.scenario import MPH, VehicleSpec
 from tools.sim.surface import Surface
 
