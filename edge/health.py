@@ -1,4 +1,4 @@
-"""Health bookkeeping of a process: input/output rates, error counts, last error, device state."""
+"""Health bookkeeping of a process: input/output rates, error counts, last error, device state, real time."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import threading
 import time
 from collections import deque
 
-from edge.messages import HealthState
+from edge.messages import HealthState, RealTime
 
 
 class RateMeter:
@@ -42,6 +42,7 @@ class HealthTracker:
         self.device_state = "n/a"
         self.state: HealthState = "starting"
         self.status = ""
+        self.realtime: RealTime | None = None
 
     def input(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -65,6 +66,11 @@ class HealthTracker:
             self.state = state
             if status:
                 self.status = status
+
+    def set_realtime(self, realtime: RealTime) -> None:
+        """How the process keeps up with its input (published with every health message, and at stop)."""
+        with self._lock:
+            self.realtime = realtime
 
     def snapshot(self) -> tuple[dict[str, float], dict[str, float], dict[str, int], str, str, HealthState, str]:
         with self._lock:

@@ -49,6 +49,11 @@ def observation(vehicle: str, pipeline: str) -> str:
     return key(vehicle, "observation", pipeline, "pothole")
 
 
+def coverage(vehicle: str, pipeline: str) -> str:
+    """A pipeline's coverage watermark (how far along the road it has finished looking)."""
+    return key(vehicle, "observation", pipeline, "coverage")
+
+
 def tracker_pothole(vehicle: str) -> str:
     return key(vehicle, "tracker", "main", "pothole")
 

@@ -84,20 +84,34 @@ class Process:
 Worker = Callable[[Process], None]
 
 
-def _health_loop(proc: Process, bus: Bus) -> None:
-    pub = bus.publisher(keys.health(proc.vehicle, proc.name), Health, latest=True)
-    seq = 0
-    stall_limit = max(3.0, 2 * (proc.notifier.watchdog_s or 0.0))
-    while True:
+class _HealthPublisher:
+    """Publishes the process's health: at 1 Hz while it runs, and once more after the worker has stopped (the
+    final counters, real time included, for whoever records the run)."""
+
+    def __init__(self, proc: Process, bus: Bus) -> None:
+        self.proc = proc
+        # reliable, not latest-wins: the last message of a process must not be dropped by congestion
+        self.pub = bus.publisher(keys.health(proc.vehicle, proc.name), Health)
+        self.seq = 0
+        self.stall_limit = max(3.0, 2 * (proc.notifier.watchdog_s or 0.0))
+
+    def loop(self) -> None:
+        while True:
+            self.publish()
+            if self.proc.stop_event.wait(HEALTH_PERIOD_S):
+                return
+
+    def publish(self) -> None:
+        proc = self.proc
         inputs, outputs, errors, last_error, device, state, status = proc.health.snapshot()
         if proc.stop_event.is_set():
             state = "stopping"
-        elif proc.stalled_for() > stall_limit:
+        elif proc.stalled_for() > self.stall_limit:
             state, status = "error", f"worker stalled for {proc.stalled_for():.1f} s"
         msg = Health(
             stamp_ns=time.time_ns(),
             recv_mono_ns=time.monotonic_ns(),
-            seq=seq,
+            seq=self.seq,
             source=proc.name,
             process=proc.name,
             state=state,
@@ -109,14 +123,13 @@ def _health_loop(proc: Process, bus: Bus) -> None:
             errors=errors,
             last_error=last_error,
             status=status,
+            realtime=proc.health.realtime,
         )
         try:
-            pub.put(msg)
+            self.pub.put(msg)
         except zenoh.ZError as exc:
             log.warning("health publish failed: %s", exc)
-        seq += 1
-        if proc.stop_event.wait(HEALTH_PERIOD_S):
-            return
+        self.seq += 1
 
 
 def run_process(name: str, cfg: Config, worker: Worker, *, log_level: str = "INFO") -> int:
@@ -137,7 +150,8 @@ def run_process(name: str, cfg: Config, worker: Worker, *, log_level: str = "INF
         return 1
     proc.bus = bus
     bus.declare_token(keys.liveliness(proc.vehicle, name))
-    health_thread = threading.Thread(target=_health_loop, args=(proc, bus), name="health", daemon=True)
+    health = _HealthPublisher(proc, bus)
+    health_thread = threading.Thread(target=health.loop, name="health", daemon=True)
     health_thread.start()
 
     failure: list[BaseException] = []
@@ -163,6 +177,8 @@ def run_process(name: str, cfg: Config, worker: Worker, *, log_level: str = "INF
     if worker_thread.is_alive():
         log.error("worker did not stop within %.1f s; exiting anyway", STOP_GRACE_S)
     health_thread.join(0.5)
+    if not health_thread.is_alive():
+        health.publish()  # the final counters (the worker has returned, or its grace is over)
     bus.close()
     proc.notifier.close()
     status = 1 if failure or worker_thread.is_alive() else 0

@@ -14,6 +14,8 @@ import pytest
 from harness import make_config, tool_bus, wait_for
 
 from edge import keys
+from edge.bus import Subscription
+from edge.messages import Health
 
 PEER = str(Path(__file__).parent / "procs" / "peer.py")
 
@@ -80,3 +82,26 @@ def test_sigkilled_process_leaves_liveliness_within_2s(tmp_path: Path) -> None:
         assert gone and elapsed < 2.0, f"still alive {elapsed:.2f} s after SIGKILL"
     finally:
         bus.close()
+
+
+def test_the_last_health_message_carries_the_counters_set_after_the_worker_stopped(tmp_path: Path) -> None:
+    cfg = make_config(tmp_path)
+    got: list[Health] = []
+
+    def counted(sub: Subscription[Health]) -> bool:
+        got.extend(r.msg for r in sub.drain())
+        return any(h.realtime is not None and h.realtime.published > 5 for h in got)
+
+    with tool_bus(cfg) as bus:
+        health = bus.subscribe(keys.health("sim-001", "driver-can-vehicle"), Health)
+        pub = peer(cfg, "driver-can-vehicle", "pub", tmp_path / "pub.log")
+        assert wait_for(lambda: counted(health), 30), (tmp_path / "pub.log").read_text()
+        pub.send_signal(signal.SIGTERM)
+        assert pub.wait(10) == 0, (tmp_path / "pub.log").read_text()
+        time.sleep(0.5)
+        counted(health)
+    last = got[-1]
+    assert last.state == "stopping"
+    assert last.realtime is not None and last.realtime.shedding == "final" and last.realtime.unit == "speeds"
+    running = [h.realtime.published for h in got if h.realtime is not None and h.realtime.shedding != "final"]
+    assert running and last.realtime.published >= max(running)  # counts only grow

@@ -1,9 +1,9 @@
 """Typed messages of Pothole Edge (msgspec Structs, msgpack on the wire, schema-versioned)."""
 
-from edge.messages.analysis import DetectionBoxes, Observation
+from edge.messages.analysis import Coverage, DetectionBoxes, Observation
 from edge.messages.base import SCHEMA_VERSION, Array, Clock, Message, MessageDecodeError, empty_array
 from edge.messages.codec import MESSAGE_TYPES, AnyMessage, decode, decode_any, encode
-from edge.messages.health import Health, HealthState
+from edge.messages.health import Health, HealthState, RealTime
 from edge.messages.jsonview import to_jsonable
 from edge.messages.sensors import (
     CameraFrame,
@@ -25,6 +25,7 @@ __all__ = [
     "Array",
     "CameraFrame",
     "Clock",
+    "Coverage",
     "DetectionBoxes",
     "FixQuality",
     "GnssFix",
@@ -37,6 +38,7 @@ __all__ = [
     "Observation",
     "Pothole",
     "PpsState",
+    "RealTime",
     "TimeStatus",
     "VehicleSpeed",
     "decode",

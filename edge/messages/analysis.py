@@ -51,3 +51,19 @@ class Observation(Message, tag="Observation"):
     wireframe_edges: Array | None = None  # (E, 2) int32 node indices
     newest_sweep_stamp_ns: int | None = None
     newest_frame_stamp_ns: int | None = None
+
+
+class Coverage(Message, tag="Coverage"):
+    """How far along the road a pipeline has finished looking (a watermark in data time).
+
+    Every pothole the vehicle had passed by ``stamp_ns`` has had its final observation published before this
+    message (it travels on the pipeline's publisher with the observations' QoS, so it never overtakes them), or
+    never will have one. The tracker closes a track, and decides a known pothole "not seen", only behind every
+    running pipeline's watermark, so a pipeline that runs late delays its records instead of splitting them.
+    ``distance_m`` is the pipeline's odometry travel at ``stamp_ns``; ``behind_s`` how far the watermark lags the
+    newest input the pipeline holds (data time): its backlog.
+    """
+
+    pipeline: Literal["fusion", "mono"]
+    distance_m: float = 0.0
+    behind_s: float = 0.0

@@ -6,7 +6,7 @@ from typing import Any, TypeVar
 
 import msgspec
 
-from edge.messages.analysis import DetectionBoxes, Observation
+from edge.messages.analysis import Coverage, DetectionBoxes, Observation
 from edge.messages.base import SCHEMA_VERSION, Message, MessageDecodeError
 from edge.messages.health import Health
 from edge.messages.sensors import CameraFrame, GnssFix, LidarPosition, LidarScan, TimeStatus, VehicleSpeed
@@ -23,6 +23,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     VehicleSpeed,
     DetectionBoxes,
     Observation,
+    Coverage,
     Pothole,
     Alert,
     Health,
@@ -36,6 +37,7 @@ AnyMessage = (
     | VehicleSpeed
     | DetectionBoxes
     | Observation
+    | Coverage
     | Pothole
     | Alert
     | Health

@@ -17,7 +17,7 @@ import numpy as np
 
 from edge import keys
 from edge.config import load_config
-from edge.messages import Array, CameraFrame, VehicleSpeed
+from edge.messages import Array, CameraFrame, RealTime, VehicleSpeed
 from edge.runtime import Process, run_process
 
 
@@ -70,8 +70,11 @@ def main() -> int:
                     )
                 proc.health.output("speed")
                 seq += 1
+                proc.health.set_realtime(RealTime(unit="speeds", published=seq))
                 proc.progress()
                 proc.wait(a.period)
+            # after the loop (the 1 Hz health publisher has stopped): only the runtime's last message carries it
+            proc.health.set_realtime(RealTime(unit="speeds", published=seq, shedding="final"))
         elif a.role == "sub":
             subs = [
                 bus.subscribe(keys.vehicle_speed(v, "test"), VehicleSpeed),
