@@ -1,5 +1,5 @@
 """Writes the queue cannot take (full: a real SQLite file at its max_page_count) wait in memory and are stored,
-in order, once it can; health says degraded meanwhile (services/tracking/pending.py through the engine)."""
+in order, once it can; health says degraded meanwhile (services/tracking/pending.py; the engine sets the state)."""
 
 from __future__ import annotations
 
@@ -79,9 +79,9 @@ def test_a_retry_waits_its_turn_and_stops_at_the_first_that_fails_again(tmp_path
 
         w.submit("first", lambda: track("a"))
         w.submit("second", lambda: track("b"))
-        assert len(w) == 2 and not done
+        assert len(w) == 2 and not done and w.full
         q.set_max_db_bytes(0)
         w.retry()  # tried just now: not yet
         assert len(w) == 2 and not done
         w.retry_now()
-        assert len(w) == 0 and done == ["a", "b"] and health.state == "ok"
+        assert len(w) == 0 and done == ["a", "b"] and not w.full and health.errors["queue_full"] == 2

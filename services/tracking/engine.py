@@ -5,7 +5,8 @@ No bus here: the process loop (services/tracker.py) feeds messages in and hands 
 so this runs the same under a test. "Now" is data time: the newest stamp seen (fix, speed, observation),
 so a replay at any rate behaves as the drive did. The parts: services/tracking/known.py (the stored potholes
 around, their "known" alerts and "not seen" passes), services/tracking/record.py (a finished track -> the
-record, pure), services/tracking/pending.py (writes kept in memory while the queue cannot take them).
+record, pure), services/tracking/pending.py (writes kept in memory while the queue cannot take them),
+services/tracking/coverage.py (the pipelines' coverage watermarks: a pass is decided only behind all of them).
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ from dataclasses import dataclass, field
 
 from edge.config.schema import TrackerConfig
 from edge.health import HealthTracker
-from edge.messages import Alert, GnssFix, Observation, Pothole, TimeStatus, VehicleSpeed
+from edge.messages import Alert, Coverage, GnssFix, Observation, Pothole, TimeStatus, VehicleSpeed
 from edge.queue import DriveTrack, Queue
 from services.tracking.alerts import AlertSpec, new_pothole_alert
 from services.tracking.associate import Associator, Track
+from services.tracking.coverage import CoverageWatermarks
 from services.tracking.fuse import SEVERITY_RANK, observation_severity
 from services.tracking.georef import PlacedObservation, place
 from services.tracking.known import KnownAlert, KnownPotholes
@@ -93,6 +95,8 @@ class TrackerEngine:
         self.pending_obs: list[Observation] = []
         self.writes = PendingWrites(self.health)
         self.known = KnownPotholes(tcfg, queue, self.health)
+        self.coverage = CoverageWatermarks(tcfg.coverage_timeout_s)
+        self._status = ""  # the degraded reason health was last given ("" when ok)
         self._track_points: list[tuple[int, float, float]] = []
         self._last_track_point_ns = 0
         self._alert_seq = 0
@@ -119,6 +123,11 @@ class TrackerEngine:
 
     def on_time(self, msg: TimeStatus) -> None:
         self.synced = msg.synced
+
+    def on_coverage(self, msg: Coverage) -> None:
+        """A pipeline's watermark. Give it only after every observation that arrived before it (the process
+        loop applies the watermarks after the observations buffered with them): it vouches for those."""
+        self.coverage.update(msg.pipeline, msg.stamp_ns)
 
     def on_observation(self, obs: Observation) -> None:
         problem = _invalid(obs)
@@ -218,11 +227,17 @@ class TrackerEngine:
 
     def tick(self) -> None:
         """Finalise passed tracks, account known potholes (alerts, not seen), drive track, retries."""
+        try:
+            self._tick()
+        finally:
+            self._update_health()
+
+    def _tick(self) -> None:
         self._retry_writes()
         pose = self.pose.pose_at(self.now_ns) if self.pose.ready else None
         if pose is None:
             return
-        late_ns = int(self.cfg.late_observation_s * 1e9)
+        self._watch_coverage()
         done: list[int] = []
         for t in self.assoc.tracks.values():
             if pose.to_vehicle(t.east_m, t.north_m)[0] >= -self.cfg.pass_margin_m or not self._fixes_cover(t):
@@ -231,13 +246,13 @@ class TrackerEngine:
                 t.passed_ns = self.now_ns
             # open a while longer: an observation of it can still be on its way (a service lagging its sensors
             # publishes what it saw seconds ago); it joins this track instead of opening a duplicate record
-            if self.now_ns - t.passed_ns >= late_ns:
+            if self._decidable(t.passed_ns):
                 done.append(t.id)
         for tid in done:
             self._finalise(self.assoc.pop(tid))
         assert self.pose.frame is not None
         self.known.refresh(self.pose.frame, pose.east_m, pose.north_m, self.now_ns, self.pose.latest_speed())
-        for d in self.known.step(pose, self.now_ns, late_ns, self._open_track_near):
+        for d in self.known.step(pose, self.now_ns, self._decidable, self._open_track_near):
             if isinstance(d, KnownAlert):
                 self._emit(d.spec, None, latlon=d.latlon)
             else:
@@ -248,6 +263,32 @@ class TrackerEngine:
             self._last_track_point_ns = self.now_ns
             if len(self._track_points) >= DRIVE_TRACK_FLUSH_POINTS:
                 self._flush_drive_track()
+
+    def _decidable(self, passed_ns: int) -> bool:
+        """Whether a pass at ``passed_ns`` (data time) may be decided now: it has been passed for
+        late_observation_s (observations of a pipeline without watermarks still on their way), and every running
+        pipeline's coverage watermark is at or past it (its final observations of that road are all in)."""
+        late_ns = int(self.cfg.late_observation_s * 1e9)
+        return self.now_ns - passed_ns >= late_ns and self.coverage.covers(passed_ns, self.now_ns)
+
+    def _watch_coverage(self) -> None:
+        """Log and count the pipelines given up on (watermark more than coverage_timeout_s behind) or caught up."""
+        for tr in self.coverage.transitions(self.now_ns):
+            if tr.stale:
+                self.counters.extra["coverage_timeouts"] = self.counters.extra.get("coverage_timeouts", 0) + 1
+                what = f"{tr.pipeline} {tr.behind_s:.1f} s behind (coverage_timeout_s {self.cfg.coverage_timeout_s:g})"
+                self.health.error("coverage_timeout", f"{what}: no longer waited for")
+                log.warning("coverage of %s: no longer waited for, tracks close without it", what)
+            else:
+                log.info("coverage of %s caught up (%.1f s behind): waited for again", tr.pipeline, tr.behind_s)
+
+    def _update_health(self) -> None:
+        """Health degraded while the queue is full or a pipeline's coverage is given up on; ok once neither."""
+        reasons = [r for r in ("queue full" if self.writes.full else "", self.coverage.stale_report(self.now_ns)) if r]
+        status = "; ".join(reasons)
+        if status != self._status:
+            self.health.set_state("degraded" if status else "ok", status or "tracking")
+            self._status = status
 
     def _fixes_cover(self, t: Track) -> bool:
         """A fix at or after the track's newest observation has come (so it is placed between fixes), or none
@@ -265,6 +306,7 @@ class TrackerEngine:
         self._flush_drive_track()
         self.writes.retry_now()
         self.counters.pending_writes = len(self.writes)
+        self._update_health()
 
     def _open_track_near(self, e: float, n: float) -> bool:
         return any(math.hypot(t.east_m - e, t.north_m - n) <= self.cfg.gate_m for t in self.assoc.tracks.values())

@@ -3,9 +3,10 @@
 The queue is asked for the potholes within a radius (200 m, or twice the alert horizon at the current speed) when
 the vehicle has moved 50 m from the last centre or ``KNOWN_REFRESH_S`` of data time has passed. Each tick, per
 known pothole: in view (the view box ahead of the vehicle) marks it seen-able; an active one ahead within the alert
-horizon and in the driving path gives one "known" alert per pass; once the vehicle is far enough past it (and the
-late-observation window has gone by, as for the tracks that may claim it) a pothole that was in view, that no
-track of this drive claimed and that no open track is near was not seen on this pass. A finished track claims the
+horizon and in the driving path gives one "known" alert per pass; once the vehicle is far enough past it and the
+pass may be decided (the engine's rule, the same as for the tracks that may claim it: the late-observation window
+has gone by and every running pipeline's coverage watermark is past it) a pothole that was in view, that no track
+of this drive claimed and that no open track is near was not seen on this pass. A finished track claims the
 nearest unclaimed one within its gate (3 sigma of both positions, capped at gate_m): a claimed pothole is not
 judged "not seen" and is not matched twice.
 """
@@ -112,10 +113,16 @@ class KnownPotholes:
         return best[1].pothole
 
     def step(
-        self, pose: Pose, now_ns: int, late_ns: int, open_track_near: Callable[[float, float], bool]
+        self,
+        pose: Pose,
+        now_ns: int,
+        decidable: Callable[[int], bool],
+        open_track_near: Callable[[float, float], bool],
     ) -> list[KnownAlert | NotSeen]:
-        """This tick's decisions, in order, with the vehicle at ``pose``; ``open_track_near(e, n)`` says whether a
-        track still open lies within the gate of a point (it may yet claim the pothole)."""
+        """This tick's decisions, in order, with the vehicle at ``pose``; ``decidable(passed_ns)`` says whether a
+        pass at that data time may be decided now (no observation of it can still be on its way);
+        ``open_track_near(e, n)`` says whether a track still open lies within the gate of a point (it may yet
+        claim the pothole)."""
         c = self.cfg
         out: list[KnownAlert | NotSeen] = []
         for k in list(self.items.values()):
@@ -139,7 +146,7 @@ class KnownPotholes:
             if x < -(c.pass_margin_m + c.gate_m + 1.0):
                 if k.passed_ns is None:
                     k.passed_ns = now_ns
-                if now_ns - k.passed_ns < late_ns:
+                if not decidable(k.passed_ns):
                     continue  # the tracks that may claim it are held open as long (late observations)
                 if k.in_view and k.pothole.uuid not in self.claimed and not open_track_near(k.east_m, k.north_m):
                     out.append(self._not_seen(k))

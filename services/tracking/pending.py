@@ -1,9 +1,10 @@
 """Writes waiting for the queue: a write that fails (queue full, a database error) is kept in memory and retried.
 
-Each write is a callable that does it; the tracker goes on tracking while the queue is unwritable, and health
-says so (``degraded``/"queue full" until every waiting write is stored). Retries go in order, one pass every
-``RETRY_S`` of host monotonic time (a retry is about the disk, not the drive's data time), stopping at the
-first that fails again so that writes reach the queue in the order they were made.
+Each write is a callable that does it; the tracker goes on tracking while the queue is unwritable, and says so
+(``full`` until every waiting write is stored: the engine makes health ``degraded``/"queue full" meanwhile).
+Retries go in order, one pass every ``RETRY_S`` of host monotonic time (a retry is about the disk, not the
+drive's data time), stopping at the first that fails again so that writes reach the queue in the order they
+were made.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class PendingWrites:
     def __init__(self, health: HealthTracker) -> None:
         self.health = health
         self.waiting: list[PendingWrite] = []
+        self.full = False  # a write was refused as queue full and is still waiting
 
     def __len__(self) -> int:
         return len(self.waiting)
@@ -57,7 +59,7 @@ class PendingWrites:
                 still.append(w)
         self.waiting = still
         if not still:
-            self.health.set_state("ok", "queue writable")
+            self.full = False
             log.info("queue writable again: every waiting write stored")
 
     def retry_now(self) -> None:
@@ -73,7 +75,7 @@ class PendingWrites:
             return True
         except QueueFullError as exc:
             self.health.error("queue_full", f"{w.describe} kept in memory, will retry: {exc}")
-            self.health.set_state("degraded", "queue full")
+            self.full = True
             log.error(
                 "queue full: %s kept in memory (%d waiting), retrying every %.0f s: %s",
                 w.describe,

@@ -1,4 +1,5 @@
-"""Recording what the tracker consumes (fixes, speeds, time status, observations) during a simulated drive.
+"""Recording what the tracker consumes (fixes, speeds, time status, observations and the pipelines' coverage
+watermarks) during a simulated drive.
 
 The evaluation replays the recording offline through the tracker's engine once per pipeline (fusion only,
 mono only) so each pipeline is scored on its own, while the real tracker process writes the real queue
@@ -30,6 +31,8 @@ class BusRecorder:
             bus.subscribe(f"{prefix}/gnss/*/time", None),
             bus.subscribe(f"{prefix}/vehicle/*/speed", None),
             bus.subscribe(f"{prefix}/observation/*/pothole", None),
+            # after the observations: a watermark arriving at the same instant as one sorts behind it
+            bus.subscribe(f"{prefix}/observation/*/coverage", None),
         ]
         self.items: list[tuple[int, Message]] = []
         self._stop = threading.Event()

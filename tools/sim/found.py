@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from edge.config import Config
-from edge.messages import Alert, GnssFix, Message, Observation, TimeStatus, VehicleSpeed
+from edge.messages import Alert, Coverage, GnssFix, Message, Observation, TimeStatus, VehicleSpeed
 from edge.queue import Queue
 from edge.queue.store import StoredPothole
 from services.tracker import provenance_base
@@ -50,8 +50,10 @@ def replay(
     queue: Queue,
     on_alert: Callable[[Alert], None] | None = None,
 ) -> TrackerEngine:
-    """Feed recorded fixes, speeds, time status and the observations of ``pipelines`` through a tracker engine
-    writing ``queue``, ticking every 0.1 s of data time like the real tracker; flushed at the end."""
+    """Feed recorded fixes, speeds, time status and the observations and coverage watermarks of ``pipelines``
+    through a tracker engine writing ``queue``, ticking every 0.1 s of data time like the real tracker; flushed at
+    the end. The recording is in arrival order, so each watermark comes after the observations it covers; a
+    recording without watermarks (older ones) replays as the tracker ran then."""
     gnss = next(iter(cfg.gnss.values()), None)
     antenna = gnss.antenna.xyz_m if gnss else (0.0, 0.0, 0.0)
     engine = TrackerEngine(
@@ -73,6 +75,8 @@ def replay(
             engine.on_time(m)
         elif isinstance(m, Observation) and m.pipeline in pipelines:
             engine.on_observation(m)
+        elif isinstance(m, Coverage) and m.pipeline in pipelines:
+            engine.on_coverage(m)
         if engine.now_ns - last_tick >= 100_000_000:
             engine.tick()
             last_tick = engine.now_ns
