@@ -5,7 +5,8 @@ One worker thread waits on both sockets (bounded select), drains what arrived an
 velodyne-decoder's stream decoder; every completed rotation goes out as one LidarScan on
 ``keys.lidar_scan`` (latest wins). Position packets update the PPS state and the hour of the device clock and
 go out as LidarPosition at most once a second. When no data packet comes for ``scan_flush_idle_s``, the partial
-rotation held is published. See docs/velodyne.md.
+rotation held is published. Health carries RealTime in sweeps (``published``: the scans sent, so a consumer's
+``received`` can be checked against it). See docs/velodyne.md.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from edge.bus import Bus
 from edge.config import Config
 from edge.config.schema import LidarConfig
 from edge.health import HealthTracker
-from edge.messages import Array, Clock, LidarPosition, LidarScan
+from edge.messages import Array, Clock, LidarPosition, LidarScan, RealTime
 from edge.processes import process_name
 from edge.runtime import Process, run_process
 
@@ -121,8 +122,9 @@ class VelodyneDriver:
         self.last_data_mono = 0.0
         self.send_scan = send_scan
         self.send_position = send_position
-        self.scan_seq = 0
+        self.scan_seq = 0  # consecutive: a gap downstream is a scan lost on the way
         self.pos_seq = 0
+        self.lag_max_s = 0.0
         self.recorder = PcapRecorder(lidar.record, process) if lidar.record is not None else None
 
     # -- data packets -----------------------------------------------------------------------------------
@@ -229,6 +231,20 @@ class VelodyneDriver:
         self.c.scan_gaps = 0
         self.send_scan(msg)
         self.health.output("scans")
+        # what its consumers should have received: fusion's `received` is checked against `published` (scans go
+        # latest-wins, and a scan lost on the way shows only as a gap in `seq`)
+        lag_s = max(0.0, time.time() - scan.host_s)  # the rotation's first packet to its publication
+        self.lag_max_s = max(self.lag_max_s, lag_s)
+        self.health.set_realtime(
+            RealTime(
+                unit="sweeps",
+                received=self.c.scans,
+                processed=self.c.scans,
+                published=self.scan_seq,
+                lag_s=round(lag_s, 3),
+                lag_max_s=round(self.lag_max_s, 3),
+            )
+        )
 
     # -- position packets --------------------------------------------------------------------------------
     def on_position(self, data: bytes, src: tuple[str, int], wall_s: float, mono_ns: int) -> None:

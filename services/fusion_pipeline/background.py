@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from services.fusion_pipeline.robust import median
+
 
 @dataclass(frozen=True)
 class BackgroundConfig:
@@ -48,26 +50,58 @@ def road_surface(
     obs = (count > 0) & np.isfinite(mean)
     z = np.where(obs, mean, 0.0)
     w0 = np.minimum(count, c.weight_cap).astype(np.float64) * obs
-    xi = np.arange(m, dtype=np.float64)[:, None] * np.ones((1, n))  # cell units: well conditioned
-    yj = np.ones((m, 1)) * np.arange(n, dtype=np.float64)[None, :]
+    # cell coordinates (cell units: well conditioned) as a column and a row, broadcast over the window; the
+    # products are formed into two scratch arrays (the same operations in the same order, fewer allocations)
+    xi = np.arange(m, dtype=np.float64)[:, None]
+    yj = np.arange(n, dtype=np.float64)[None, :]
+    xx, yy, xy = xi * xi, yj * yj, xi * yj  # the same in every pass
+    x2, y2 = 2 * xi, 2 * yj
     inl = obs.copy() if init is None else obs & init
     bg = np.full(mean.shape, np.nan)
     min_w = c.min_support * k * k
+    t = np.empty(mean.shape)
+    u = np.empty(mean.shape)
     for _ in range(c.passes):
         w = w0 * inl
+        wx, wy = w * xi, w * yj
         s = _box(w, k)
-        sx = _box(w * xi, k) - xi * s
-        sy = _box(w * yj, k) - yj * s
-        sxx = _box(w * xi * xi, k) - 2 * xi * _box(w * xi, k) + xi * xi * s
-        syy = _box(w * yj * yj, k) - 2 * yj * _box(w * yj, k) + yj * yj * s
-        bx, by = _box(w * xi, k), _box(w * yj, k)
-        sxy = _box(w * xi * yj, k) - xi * by - yj * bx + xi * yj * s
-        wz = w * z
+        bx, by = _box(wx, k), _box(wy, k)  # each box filter once (each is used three times)
+        sx = bx - np.multiply(xi, s, out=t)
+        sy = by - np.multiply(yj, s, out=t)
+        sxx = _box(np.multiply(wx, xi, out=t), k)  # - 2 xi bx + xx s
+        sxx -= np.multiply(x2, bx, out=t)
+        sxx += np.multiply(xx, s, out=t)
+        syy = _box(np.multiply(wy, yj, out=t), k)  # - 2 yj by + yy s
+        syy -= np.multiply(y2, by, out=t)
+        syy += np.multiply(yy, s, out=t)
+        sxy = _box(np.multiply(wx, yj, out=t), k)  # - xi by - yj bx + xy s
+        sxy -= np.multiply(xi, by, out=t)
+        sxy -= np.multiply(yj, bx, out=t)
+        sxy += np.multiply(xy, s, out=t)
+        wz = np.multiply(w, z, out=w)
         sz = _box(wz, k)
-        sxz = _box(wz * xi, k) - xi * sz
-        syz = _box(wz * yj, k) - yj * sz
-        det = s * (sxx * syy - sxy * sxy) - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy)
-        num = sz * (sxx * syy - sxy * sxy) - sx * (sxz * syy - sxy * syz) + sy * (sxz * sxy - sxx * syz)
+        sxz = _box(np.multiply(wz, xi, out=t), k)
+        sxz -= np.multiply(xi, sz, out=t)
+        syz = _box(np.multiply(wz, yj, out=t), k)
+        syz -= np.multiply(yj, sz, out=t)
+        cof = sxx * syy
+        cof -= np.multiply(sxy, sxy, out=t)
+        # det = s cof - sx (sx syy - sxy sy) + sy (sx sxy - sxx sy)
+        det = s * cof
+        np.multiply(sx, syy, out=u)
+        u -= np.multiply(sxy, sy, out=t)
+        det -= np.multiply(u, sx, out=u)
+        np.multiply(sx, sxy, out=u)
+        u -= np.multiply(sxx, sy, out=t)
+        det += np.multiply(u, sy, out=u)
+        # num = sz cof - sx (sxz syy - sxy syz) + sy (sxz sxy - sxx syz)
+        num = np.multiply(sz, cof, out=cof)
+        np.multiply(sxz, syy, out=u)
+        u -= np.multiply(sxy, syz, out=t)
+        num -= np.multiply(u, sx, out=u)
+        np.multiply(sxz, sxy, out=u)
+        u -= np.multiply(sxx, syz, out=t)
+        num += np.multiply(u, sy, out=u)
         with np.errstate(invalid="ignore", divide="ignore"):
             bg = num / det
         bg[(s < min_w) | ~np.isfinite(bg) | (np.abs(det) < 1e-9)] = np.nan
@@ -75,6 +109,6 @@ def road_surface(
         good = obs & np.isfinite(r)
         if np.count_nonzero(good) < 9:
             break
-        sigma = 1.4826 * float(np.median(np.abs(r[good & inl]))) if (good & inl).any() and sigma_band else 0.0
+        sigma = 1.4826 * median(np.abs(r[good & inl])) if (good & inl).any() and sigma_band else 0.0
         inl = good & (r > -max(c.below_m, 3 * sigma)) & (r < max(c.above_m, 3 * sigma))
     return bg, inl

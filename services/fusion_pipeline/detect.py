@@ -106,8 +106,15 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
     m_rows, n_cols = obs.shape
     kernel = np.ones((3, 3), np.uint8)
     holes = regions_dilated(win.count.shape, [p.mask for p in res.potholes]) if res.potholes else None
-    low = lower_road(win, holes, bg, cfg) if holes is not None else None
     road_i = road_intensity(win, holes) if holes is not None else None
+    low_road: list[np.ndarray] = []  # the road's lower envelope, computed when a region first needs it
+
+    def low() -> np.ndarray:
+        if not low_road:
+            assert holes is not None  # there are regions
+            low_road.append(lower_road(win, holes, bg, cfg))
+        return low_road[0]
+
     for p in res.potholes:
         region = p.mask  # as grown (the coverage, the fill and the window-edge test are judged on it)
         fill = p.area_m2 / max(p.length_m * p.width_m, 1e-9)
@@ -146,7 +153,7 @@ def detect(win: Window, cfg: DetectConfig) -> tuple[list[Detection], list[Detect
             d.reason = f"a filled rectangle (fill {fill:.2f}: a drain or a cover)"
         elif coverage < cfg.min_coverage:
             d.reason = f"coverage {coverage:.2f} < {cfg.min_coverage:.2f}"
-        elif low is not None and (below := below_lower_road(win, p.mask & obs, bg, low)) < cfg.min_below_low:
+        elif (below := below_lower_road(win, p.mask & obs, bg, low())) < cfg.min_below_low:
             d.reason = f"below-road {below:.2f} < {cfg.min_below_low:.2f} (not below the road around it: a hump's foot)"
         (rej if d.reason else acc).append(d)
     return acc, rej

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.fusion_pipeline.robust import median
+
 
 @dataclass(frozen=True)
 class GroundRegion:
@@ -67,9 +69,10 @@ def fit_ground(xyz: np.ndarray, region: GroundRegion | None = None, *, stride: i
     for _ in range(g.refits + 1):
         if np.count_nonzero(inl) < 3:
             break
-        coef, *_ = np.linalg.lstsq(a_mat[inl], zs[inl], rcond=None)
+        rows = np.flatnonzero(inl)  # rows by index: 3x a boolean row mask on (N, 3)
+        coef, *_ = np.linalg.lstsq(np.take(a_mat, rows, axis=0), zs[rows], rcond=None)
         r = zs - a_mat @ coef
-        sigma = 1.4826 * float(np.median(np.abs(r[inl])))
+        sigma = 1.4826 * median(np.abs(r[inl]))
         inl = np.abs(r) <= max(3.0 * sigma, g.floor_m)
     return GroundFit(float(coef[0]), float(coef[1]), float(coef[2]), sigma, int(np.count_nonzero(inl)))
 

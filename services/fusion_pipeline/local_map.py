@@ -1,12 +1,12 @@
 """The rolling local map: road points accumulated in the odometry frame as per-cell sums, never a point list.
 
-Cells of ``cell_m`` (5 cm) are grouped in square tiles of ``TILE`` x ``TILE`` cells held in a dict by tile index,
-so the map follows the vehicle anywhere in the plane (curves, turns) and costs memory only where it has seen
-road. Each cell holds (count, sum z, sum z^2, sum intensity); a sweep is added with one ``np.bincount`` per sum
-over the sweep's bounding box of cells, then the box is added into the tiles it covers. Tiles farther than the
-map length from the vehicle are dropped. ``window`` gives a dense block of cells for the detector: count (the
-observed mask is count > 0), mean height, its standard deviation and the mean return intensity (what the
-surface is made of: metal grates and covers return brighter than asphalt).
+Cells of ``cell_m`` (5 cm) are grouped in square tiles of ``TILE`` x ``TILE`` cells held in a dict by tile index, so
+the map follows the vehicle anywhere in the plane (curves, turns) and costs memory only where it has seen road. Each
+cell holds (count, sum z, sum z^2, sum intensity); a sweep is added with one ``np.bincount`` per sum over the cells
+it occupies, then those cells are added into their tiles. Tiles farther than the map length from the vehicle are
+dropped, unless a detection job still to run needs them (``evict``'s ``hold``). ``window`` gives a dense block of
+cells for the detector: count (the observed mask is count > 0), mean height, its standard deviation and the mean
+return intensity (what the surface is made of: metal grates and covers return brighter than asphalt).
 """
 
 from __future__ import annotations
@@ -67,44 +67,75 @@ class LocalMap:
         ix0, iy0 = int(ix.min()), int(iy.min())
         nx, ny = int(ix.max()) - ix0 + 1, int(iy.max()) - iy0 + 1
         key = (ix - ix0) * ny + (iy - iy0)
-        size = nx * ny
-        cnt = np.bincount(key, minlength=size).reshape(nx, ny)
-        sz = np.bincount(key, weights=z, minlength=size).reshape(nx, ny)
-        sz2 = np.bincount(key, weights=z * z, minlength=size).reshape(nx, ny)
+        # the sums per occupied cell (a sweep touches ~5 % of its bounding box), each a bincount in point order
+        # (the same sums, bit for bit, as over the whole box), then added into the tiles those cells lie in
+        occupied = np.zeros(nx * ny, bool)
+        occupied[key] = True
+        nz = np.flatnonzero(occupied)  # the occupied cells, in box order
+        lut = np.empty(nx * ny, np.int64)
+        lut[nz] = np.arange(nz.size)
+        ck = lut[key]
+        c_nz = np.bincount(ck, minlength=nz.size).astype(np.int32)
+        sz = np.bincount(ck, weights=z, minlength=nz.size)
+        sz2 = np.bincount(ck, weights=z * z, minlength=nz.size)
         si = (
-            np.bincount(key, weights=np.asarray(intensity, dtype=np.float64), minlength=size).reshape(nx, ny)
+            np.bincount(ck, weights=np.asarray(intensity, dtype=np.float64), minlength=nz.size)
             if intensity is not None
-            else np.zeros((nx, ny))
+            else np.zeros(nz.size)
         )
-        for tx in range(ix0 // TILE, (ix0 + nx - 1) // TILE + 1):
-            for ty in range(iy0 // TILE, (iy0 + ny - 1) // TILE + 1):
-                a0, a1 = max(tx * TILE, ix0), min((tx + 1) * TILE, ix0 + nx)
-                b0, b1 = max(ty * TILE, iy0), min((ty + 1) * TILE, iy0 + ny)
-                c = cnt[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
-                if not c.any():
-                    continue
-                t = self.tiles.get((tx, ty))
-                if t is None:
-                    t = self.tiles[(tx, ty)] = Tile(
-                        np.zeros((TILE, TILE), np.int32),
-                        np.zeros((TILE, TILE)),
-                        np.zeros((TILE, TILE)),
-                        np.zeros((TILE, TILE)),
-                    )
-                sl = (slice(a0 - tx * TILE, a1 - tx * TILE), slice(b0 - ty * TILE, b1 - ty * TILE))
-                t.count[sl] += c.astype(np.int32)
-                t.sum_z[sl] += sz[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
-                t.sum_z2[sl] += sz2[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
-                t.sum_i[sl] += si[a0 - ix0 : a1 - ix0, b0 - iy0 : b1 - iy0]
-                t.newest_ns = max(t.newest_ns, stamp_ns)
+        sums = (sz, sz2, si)
+        gx, gy = np.divmod(nz, ny)
+        gx += ix0
+        gy += iy0
+        tx, ty = gx // TILE, gy // TILE
+        local = (gx - tx * TILE) * TILE + (gy - ty * TILE)
+        tx0, ty0 = int(tx.min()), int(ty.min())
+        nty = int(ty.max()) - ty0 + 1
+        tkey = (tx - tx0) * nty + (ty - ty0)
+        if int(tkey.max()) < np.iinfo(np.int16).max:
+            tkey = tkey.astype(np.int16)  # a few dozen tiles: sorted by radix
+        order = np.argsort(tkey, kind="stable")
+        tkey_sorted = tkey[order]
+        starts = np.flatnonzero(np.r_[True, tkey_sorted[1:] != tkey_sorted[:-1]])
+        ends = np.r_[starts[1:], tkey_sorted.size]
+        for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+            sel = order[a:b]
+            k = int(tkey_sorted[a])
+            key_t = (tx0 + k // nty, ty0 + k % nty)
+            t = self.tiles.get(key_t)
+            if t is None:
+                t = self.tiles[key_t] = Tile(
+                    np.zeros((TILE, TILE), np.int32),
+                    np.zeros((TILE, TILE)),
+                    np.zeros((TILE, TILE)),
+                    np.zeros((TILE, TILE)),
+                )
+            loc = local[sel]
+            t.count.reshape(-1)[loc] += c_nz[sel]
+            t.sum_z.reshape(-1)[loc] += sums[0][sel]
+            t.sum_z2.reshape(-1)[loc] += sums[1][sel]
+            t.sum_i.reshape(-1)[loc] += sums[2][sel]
+            t.newest_ns = max(t.newest_ns, stamp_ns)
         self.points += int(x.size)
         return int(x.size)
 
-    def evict(self, x: float, y: float) -> int:
-        """Drop tiles whose centre is farther than the map length (plus a tile) from (x, y); returns how many."""
+    def evict(self, x: float, y: float, hold: tuple[float, float, int] | None = None) -> int:
+        """Drop tiles whose centre is farther than the map length (plus a tile) from (x, y); returns how many.
+
+        ``hold`` = (x, y, stamp_ns) of the oldest detection job still to run: a tile is then kept as well while it
+        lies within that reach of its pose or gained points at or after its sweep (a job runs on the road between
+        it and the vehicle)."""
         span = TILE * self.cell
         reach = self.length + span
         gone = [k for k in self.tiles if math.hypot((k[0] + 0.5) * span - x, (k[1] + 0.5) * span - y) > reach]
+        if hold is not None:
+            hx, hy, h_ns = hold
+            gone = [
+                k
+                for k in gone
+                if self.tiles[k].newest_ns < h_ns
+                and math.hypot((k[0] + 0.5) * span - hx, (k[1] + 0.5) * span - hy) > reach
+            ]
         for k in gone:
             del self.tiles[k]
         return len(gone)

@@ -1,16 +1,27 @@
-"""The fusion pipeline in order: speed/fixes -> odometry; each sweep -> deskew -> ground -> map -> band detection.
+"""The fusion pipeline in order: speed/fixes -> odometry; each sweep -> deskew -> ground -> map; band detection.
+
+Two parts, so that slow detection never holds up the sweeps (docs/fusion.md):
+
+* the per-sweep path, :meth:`FusionPipeline.accumulate` (:meth:`~FusionPipeline.prepare`: decode, deskew, ground
+  registration; :meth:`~FusionPipeline.insert`: into the local map): bounded, cheap, every sweep in order. It
+  returns the band jobs (:class:`BandJob`) it scheduled and, when it can advance, its coverage :class:`Mark`;
+* detection, one job at a time: :meth:`~FusionPipeline.window_for` (a copy of the map cells around the band,
+  quick), :func:`~services.fusion_pipeline.detect.detect` on it (slow, pure), :meth:`~FusionPipeline.emit` (the
+  candidates, camera evidence, the observations).
 
 Two bands of the road are examined as the vehicle moves (every ``stride_m`` of travel): the provisional band
 (centroids crossing ``provisional_x_m`` ahead: seen from afar, credible early so the tracker can warn) and the
 final band (centroids crossing ``final_x_m``: the LiDAR has seen all it will, the outline is covered as far as
-it can be). Each run takes a window of the map around its band (the part that just gained coverage), never the
-whole map. Pure logic: the service feeds it messages and publishes what it returns.
+it can be). Each job takes a window of the map around its band (the part that just gained coverage), never the
+whole map. :meth:`~FusionPipeline.on_scan` runs a sweep and its jobs in order (the offline evaluation, the
+tests); the service runs the jobs in a worker of its own (services/fusion.py, :mod:`.backlog`). Pure logic: no
+bus, no clock, no thread.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,7 +34,7 @@ from services.fusion_pipeline.deskew import Crop, deskew
 from services.fusion_pipeline.detect import Candidate, Candidates, DetectConfig, Detection, detect
 from services.fusion_pipeline.egomotion import Odometry, compose, inverse
 from services.fusion_pipeline.ground import GroundError, GroundFit, GroundRegion, fit_ground
-from services.fusion_pipeline.local_map import LocalMap
+from services.fusion_pipeline.local_map import LocalMap, Window
 
 CLOCK_MISMATCH_NS = 2_000_000_000
 
@@ -45,6 +56,9 @@ class PipelineConfig:
     max_residual_m: float = 0.25  # points farther than this from the sweep's ground plane are not road
     provisional: bool = True
     warmup_m: float = 15.0  # no detection before the vehicle has driven this far (the map starts empty)
+    # a pothole counts as passed (for the coverage watermark) once the rear axle is this close to its centroid:
+    # the slack of the band's acceptance (0.5 m) is kept back
+    coverage_margin_m: float = 0.5
 
     @classmethod
     def from_config(cls, cfg: Config) -> PipelineConfig:
@@ -73,6 +87,8 @@ class Counters:
     rejected: dict[str, int] = field(default_factory=dict)
     provisional: int = 0
     final: int = 0
+    # final observations without evidence because detection ran later than the frame buffer reaches back
+    evidence_late: int = 0
 
 
 @dataclass
@@ -80,6 +96,64 @@ class BandState:
     line_m: float
     last_distance: float = -1e9
     done: list[tuple[float, float]] = field(default_factory=list)  # odometry centroids already handled
+
+
+@dataclass(frozen=True)
+class BandJob:
+    """One examination of a band: the centroids that crossed ``line_m`` (vehicle frame at ``pose``) over the
+    last ``travelled_m`` of road, on the map around them. What the sweep that scheduled it knew: its pose,
+    reference time, own stamp and clock, receipt, and the odometry travel at its reference time."""
+
+    band: str  # "final" or "provisional"
+    line_m: float
+    travelled_m: float
+    pose: tuple[float, float, float]
+    t_ref_ns: int
+    sweep_stamp_ns: int
+    clock: Clock
+    mono_ns: int
+    distance_m: float
+
+    def merged(self, travelled_m: float) -> BandJob:
+        """This job over a longer stretch of road behind it (a worker catching up runs several as one)."""
+        return replace(self, travelled_m=travelled_m)
+
+
+@dataclass(frozen=True)
+class Mark:
+    """A coverage watermark: once the jobs scheduled up to (and with) this sweep are done, every pothole the
+    vehicle had passed by ``stamp_ns`` (its odometry travel then: ``distance_m``) has been examined by the final
+    band, or never will be."""
+
+    stamp_ns: int
+    distance_m: float
+    clock: Clock
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A sweep through the first half of the per-sweep path (decoded, deskewed, on the ground), not yet in the
+    map: the road points in the odometry frame, their heights and intensities."""
+
+    ox: np.ndarray
+    oy: np.ndarray
+    z: np.ndarray
+    intensity: np.ndarray | None
+    stamp_ns: int
+    t_ref_ns: int
+    pose: tuple[float, float, float]
+    clock: Clock
+
+
+@dataclass(frozen=True)
+class Accumulated:
+    """A sweep in the map: the jobs it scheduled (final band first), its coverage mark when it advances one,
+    and its reference time and odometry travel."""
+
+    jobs: list[BandJob]
+    mark: Mark | None
+    t_ref_ns: int
+    distance_m: float
 
 
 class FusionPipeline:
@@ -97,6 +171,9 @@ class FusionPipeline:
         self.last_ground: GroundFit | None = None
         self.ground_history: list[GroundFit] = []
         self.bands = {"final": BandState(cfg.final_x_m), "provisional": BandState(cfg.provisional_x_m)}
+        # the odometry travel up to which every centroid has been given to a final-band job (or never will be):
+        # the first final job looks back at most 2 strides (and the slack) from the line
+        self.examined_to_m = cfg.warmup_m + cfg.final_x_m - 2 * cfg.stride_m - 0.5 - cfg.coverage_margin_m
         self.seq = 0
         self.last_sweep_stamp_ns: int | None = None
         self.last_speed: tuple[int, int] | None = None  # (stamp_ns, recv_mono_ns) of the newest speed sample used
@@ -171,7 +248,26 @@ class FusionPipeline:
             del self.errors[:50]
 
     def on_scan(self, msg: LidarScan, mono_ns: int = 0) -> list[Observation]:
-        """One sweep in; the observations it completes out."""
+        """One sweep in, its band jobs run at once, in order; the observations it completes out."""
+        acc = self.accumulate(msg, mono_ns)
+        if acc is None:
+            return []
+        out: list[Observation] = []
+        for job in acc.jobs:
+            out.extend(self.run_job(job))
+        return out
+
+    # -- the per-sweep path ------------------------------------------------------------------------------
+    def accumulate(
+        self, msg: LidarScan, mono_ns: int = 0, hold: tuple[float, float, int] | None = None
+    ) -> Accumulated | None:
+        """One sweep into the map (:meth:`prepare` then :meth:`insert`); None when it could not be used."""
+        prep = self.prepare(msg)
+        return self.insert(prep, mono_ns, hold) if prep is not None else None
+
+    def prepare(self, msg: LidarScan) -> Prepared | None:
+        """Decode, deskew and register one sweep to the ground; None when it cannot be used (counted). Touches no
+        state a detection job reads (the map, the candidates), so it may run while one does."""
         try:
             xyz = msg.xyz.to_numpy()
             toff = msg.t_offset_s.to_numpy()
@@ -180,10 +276,10 @@ class FusionPipeline:
         except ValueError as exc:
             self.counters.bad_scan += 1
             self._error("bad_scan", f"scan seq {msg.seq} from {msg.source}: {exc}")
-            return []
+            return None
         if not self.odo.ready:
             self.counters.no_odometry += 1
-            return []
+            return None
         self.lidar_clock = msg.clock
         stamp = msg.stamp_ns
         offset = self.clock_offset_ns(msg)
@@ -202,7 +298,7 @@ class FusionPipeline:
         self.counters.points_in += int(xyz.shape[0])
         sw = deskew(xyz, toff, stamp, self.r_ext, self.t_ext, self.odo, self.cfg.crop)
         if sw.n_kept == 0:
-            return []
+            return None
         try:
             g = fit_ground(sw.xyz, self.cfg.ground)
             self.last_ground = g
@@ -213,7 +309,7 @@ class FusionPipeline:
             self.counters.ground_failed += 1
             self._error("ground", f"scan seq {msg.seq}: {exc}")
             if self.last_ground is None:
-                return []
+                return None
             g = self.last_ground
         p = sw.xyz
         z = p[:, 2] - g.height(p[:, 0], p[:, 1])
@@ -221,17 +317,29 @@ class FusionPipeline:
         ox, oy = compose(sw.pose_ref, p[road, 0], p[road, 1])
         inten = msg.intensity.to_numpy()
         kept_i = inten[sw.keep] if sw.keep is not None and inten.shape == (xyz.shape[0],) else None
-        self.counters.points_mapped += self.map.add(
-            ox, oy, z[road], msg.stamp_ns, kept_i[road] if kept_i is not None else None
+        return Prepared(
+            ox,
+            oy,
+            z[road],
+            kept_i[road] if kept_i is not None else None,
+            msg.stamp_ns,
+            sw.t_ref_ns,
+            sw.pose_ref,
+            msg.clock,
         )
-        self.map.evict(sw.pose_ref[0], sw.pose_ref[1])
-        self.last_sweep_stamp_ns = msg.stamp_ns
-        self.last_pose = sw.pose_ref
-        self.last_t_ref_ns = sw.t_ref_ns
-        out: list[Observation] = []
+
+    def insert(self, prep: Prepared, mono_ns: int = 0, hold: tuple[float, float, int] | None = None) -> Accumulated:
+        """A prepared sweep into the map (tiles the vehicle has left behind are evicted, except those a pending
+        job still needs: ``hold`` = its pose's x, y and reference time), the bands it moves on scheduled."""
+        self.counters.points_mapped += self.map.add(prep.ox, prep.oy, prep.z, prep.stamp_ns, prep.intensity)
+        self.map.evict(prep.pose[0], prep.pose[1], hold)
+        self.last_sweep_stamp_ns = prep.stamp_ns
+        self.last_pose = prep.pose
+        self.last_t_ref_ns = prep.t_ref_ns
+        jobs: list[BandJob] = []
         # the travel up to this sweep, not up to the newest speed sample: a service running behind its inputs
         # (scans queued on a busy CPU) would otherwise skip stretches of road as it catches up
-        distance = self.odo.distance_at(sw.t_ref_ns)
+        distance = self.odo.distance_at(prep.t_ref_ns)
         for name, band in self.bands.items():
             if name == "provisional" and not self.cfg.provisional:
                 continue
@@ -240,45 +348,85 @@ class FusionPipeline:
             travelled = distance - band.last_distance
             if travelled >= self.cfg.stride_m:
                 band.last_distance = distance
-                out.extend(self._run_band(name, band, min(travelled, 2 * self.cfg.stride_m), msg.clock, mono_ns))
-        return out
+                jobs.append(
+                    BandJob(
+                        name,
+                        band.line_m,
+                        min(travelled, 2 * self.cfg.stride_m),
+                        prep.pose,
+                        prep.t_ref_ns,
+                        prep.stamp_ns,
+                        prep.clock,
+                        mono_ns,
+                        distance,
+                    )
+                )
+                if name == "final":
+                    self.examined_to_m = distance + band.line_m - self.cfg.coverage_margin_m
+        mark = Mark(prep.t_ref_ns, distance, prep.clock) if distance <= self.examined_to_m else None
+        return Accumulated(jobs, mark, prep.t_ref_ns, distance)
 
     # -- detection -------------------------------------------------------------------------------------------
-    def _window_cells(self, x_lo: float, x_hi: float) -> tuple[int, int, int, int]:
+    def _window_cells(self, pose: tuple[float, float, float], x_lo: float, x_hi: float) -> tuple[int, int, int, int]:
         hw = self.cfg.half_width_m
         cx = np.array([x_lo, x_lo, x_hi, x_hi])
         cy = np.array([-hw, hw, -hw, hw])
-        ox, oy = compose(self.last_pose, cx, cy)
+        ox, oy = compose(pose, cx, cy)
         ix0, iy0 = self.map.cell_of(float(ox.min()), float(oy.min()))
         ix1, iy1 = self.map.cell_of(float(ox.max()), float(oy.max()))
         return ix0, iy0, ix1 - ix0 + 1, iy1 - iy0 + 1
 
-    def _run_band(self, name: str, band: BandState, travelled: float, clock: Clock, mono_ns: int) -> list[Observation]:
+    def _band_low(self, job: BandJob) -> float:
+        """The back of the band: centroids that crossed the line since the previous run (and slack)."""
+        return job.line_m - job.travelled_m - 0.5
+
+    def window_for(self, job: BandJob) -> Window:
+        """The map cells a job examines, copied (quick: a detection job then runs on its own data)."""
         c = self.cfg
-        lo = band.line_m - travelled - 0.5  # centroids that crossed the line since the previous run (and slack)
-        ix0, iy0, nx, ny = self._window_cells(lo - c.window_back_m, band.line_m + c.window_ahead_m)
-        win = self.map.window(ix0, iy0, nx, ny)
-        acc, rej = detect(win, c.detect)
+        ix0, iy0, nx, ny = self._window_cells(
+            job.pose, self._band_low(job) - c.window_back_m, job.line_m + c.window_ahead_m
+        )
+        return self.map.window(ix0, iy0, nx, ny)
+
+    def detect(self, win: Window) -> tuple[list[Detection], list[Detection]]:
+        """(accepted, rejected) detections in a job's window (pure, the slow part)."""
+        return detect(win, self.cfg.detect)
+
+    def run_job(self, job: BandJob) -> list[Observation]:
+        """A job at once: its window, detection, its observations."""
+        acc, rej = self.detect(self.window_for(job))
+        return self.emit(job, acc, rej)
+
+    def emit(self, job: BandJob, acc: list[Detection], rej: list[Detection]) -> list[Observation]:
+        """A job's detections -> candidates -> observations (those whose centroid crossed the band's line in the
+        job's stretch of road, once each)."""
+        c = self.cfg
+        band = self.bands[job.band]
         for r in rej:
             key = r.reason.split(" ")[0]
             self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
+        lo = self._band_low(job)
         out: list[Observation] = []
         for d in acc:
-            vx, vy = inverse(self.last_pose, np.array([d.x]), np.array([d.y]))
-            if not (lo <= float(vx[0]) < band.line_m and abs(float(vy[0])) <= c.accept_half_width_m) or d.touches_edge:
+            vx, vy = inverse(job.pose, np.array([d.x]), np.array([d.y]))
+            if not (lo <= float(vx[0]) < job.line_m and abs(float(vy[0])) <= c.accept_half_width_m) or d.touches_edge:
                 continue
             if any(math.hypot(d.x - x, d.y - y) < 0.8 for x, y in band.done):
                 continue
+            if job.band != "final":
+                near = self.candidates.nearest(d.x, d.y)
+                if near is not None and near.status == "final":
+                    continue  # measured finally already (a worker that caught up ran this band late)
             band.done.append((d.x, d.y))
             if len(band.done) > 200:
                 del band.done[:100]
             self.counters.detections += 1
-            out.append(self._emit(name, d, clock, mono_ns))
+            out.append(self._emit(job, d))
         return out
 
-    def _emit(self, name: str, d: Detection, clock: Clock, mono_ns: int) -> Observation:
+    def _emit(self, job: BandJob, d: Detection) -> Observation:
         cand: Candidate = self.candidates.upsert(d)
-        if name == "final":
+        if job.band == "final":
             cand.status = "final"
             cand.det = d
             cand.x, cand.y = d.x, d.y
@@ -286,18 +434,21 @@ class FusionPipeline:
         else:
             self.counters.provisional += 1
         evidence, frame_ns = (None, None)
-        if self.camera is not None and name == "final":
-            evidence, frame_ns = self.camera.evidence(cand, self.odo, now_ns=self.last_t_ref_ns)
+        if self.camera is not None and job.band == "final":
+            evidence, frame_ns = self.camera.evidence(cand, self.odo, now_ns=job.t_ref_ns)
+            frames = self.camera.frames
+            if evidence is None and frames.frames and frames.frames[-1].stamp_ns - job.t_ref_ns > frames.buffer_ns:
+                self.counters.evidence_late += 1
         cand.published += 1
         return observation.build(
             cand,
-            pose_ref=self.last_pose,
-            stamp_ns=self.last_t_ref_ns,
-            mono_ns=mono_ns,
+            pose_ref=job.pose,
+            stamp_ns=job.t_ref_ns,
+            mono_ns=job.mono_ns,
             seq=self._next_seq(),
             source=self.source,
-            clock=clock,
-            sweep_stamp_ns=self.last_sweep_stamp_ns or self.last_t_ref_ns,
+            clock=job.clock,
+            sweep_stamp_ns=job.sweep_stamp_ns or job.t_ref_ns,
             frame_stamp_ns=frame_ns if frame_ns is not None else cand.evidence_stamp_ns,
             evidence=evidence,
         )

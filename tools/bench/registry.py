@@ -3,7 +3,7 @@
 A benchmark is a function with no arguments that returns a :class:`BenchReport`. It is registered with
 ``@register("group.name")`` in a module of ``tools/bench/`` (one module per thing measured, named for it);
 :func:`all_benchmarks` imports those modules, only when it is called. Every report carries the measured samples'
-median and p95 and the same statistics for a baseline run in the same process, so a figure is always read as a
+median, p95 and p99 and the same statistics for a baseline run in the same process, so a figure is always read as a
 ratio (machines are noisy; tests never assert timings).
 """
 
@@ -33,9 +33,15 @@ class Stats:
     median: float
     p95: float
     n: int
+    p99: float | None = None  # None: not computed (a constant budget); the JSON then carries the p95 here too
 
     def as_dict(self) -> dict[str, float | int]:
-        return {"median": self.median, "p95": self.p95, "n": self.n}
+        return {
+            "median": self.median,
+            "p95": self.p95,
+            "n": self.n,
+            "p99": self.p99 if self.p99 is not None else self.p95,
+        }
 
 
 @dataclass
@@ -71,11 +77,16 @@ class BenchReport:
 
 
 def stats(samples: list[float] | np.ndarray) -> Stats:
-    """Median and 95th percentile of samples."""
+    """Median, 95th and 99th percentile of samples."""
     arr = np.asarray(samples, dtype=float)
     if arr.size == 0:
         raise ValueError("stats() needs at least one sample")
-    return Stats(median=float(np.median(arr)), p95=float(np.percentile(arr, 95)), n=int(arr.size))
+    return Stats(
+        median=float(np.median(arr)),
+        p95=float(np.percentile(arr, 95)),
+        n=int(arr.size),
+        p99=float(np.percentile(arr, 99)),
+    )
 
 
 def measure(fn: Callable[[], object], repeat: int = 20, warmup: int = 2) -> Stats:
@@ -92,7 +103,7 @@ def measure(fn: Callable[[], object], repeat: int = 20, warmup: int = 2) -> Stat
 
 def constant(value: float) -> Stats:
     """A fixed budget (e.g. the 100 ms sweep period) used as a baseline."""
-    return Stats(median=value, p95=value, n=1)
+    return Stats(median=value, p95=value, n=1, p99=value)
 
 
 def register(name: str) -> Callable[[BenchFn], BenchFn]:
