@@ -1,11 +1,14 @@
 """`pothole service detector`: camera frames in, DetectionBoxes out (one detector run per frame, shared by
 fusion and mono).
 
-Subscribes to ``keys.camera_frame(vehicle, detector.camera)`` latest-wins (a slow detector drops frames, it
+Subscribes to ``keys.camera_frame(vehicle, detector.camera)`` latest-wins (a slow detector sheds frames, it
 never builds a queue) and publishes ``DetectionBoxes`` on ``keys.detector_boxes`` with the frame's stamp_ns,
-clock, recv_mono_ns and seq (as frame_seq). ``detector.every_k`` > 1 runs the model on every k-th frame only;
-``skipped_frames`` on each message counts the frames since the previous message that got no run (by every_k
-or dropped because the detector was busy), and health says both.
+clock, recv_mono_ns and seq (as frame_seq). ``detector.every_k`` > 1 runs the model on every k-th frame only
+(shed by design); frames that came in while a run was busy are shed too (the newest is taken). Health counts
+both (services/shedding.py: RealTime received = processed + shed, dropped = frames the camera published that
+never arrived, lag) and says what it sheds now: `degraded` "cannot keep up with the camera: ... taking 1 frame
+in 4: 130 ms per frame" when busy shedding is more than a fifth of the recent frames. ``skipped_frames`` on each
+message counts the camera's frames since the previous message that got no run.
 
 With ``detector.enabled = false`` or no ``detector.model`` the service does not start: it logs one line and
 exits with status 0 (fusion and mono then work without boxes). A model that cannot be loaded is an error:
@@ -31,13 +34,13 @@ from edge.messages import Array, CameraFrame, DetectionBoxes
 from edge.messages.frame_decode import FrameDecodeError, frame_image
 from edge.processes import process_name
 from edge.runtime import Process, run_process
+from services.shedding import FrameLedger
 
 log = logging.getLogger("services.detector")
 
 PROCESS = process_name("detector")
 RECV_TIMEOUT_S = 0.2
-WINDOW = 100  # frames over which the drop fraction is judged
-BEHIND_FRACTION = 0.2
+IDLE_S = 2.0  # no frame for this long: nothing is being shed now (the camera stopped or is reconnecting)
 
 
 class DetectorService:
@@ -51,13 +54,13 @@ class DetectorService:
         self.band = (cfg.tile_top, cfg.tile_bottom)
         bus = proc.require_bus()
         self.inbox = bus.inbox(CameraFrame)
-        self.inbox.primary(keys.camera_frame(proc.vehicle, self.camera), latest=True)  # a slow run drops frames
+        self.frames = self.inbox.primary(keys.camera_frame(proc.vehicle, self.camera), latest=True)  # sheds
         self.pub = bus.publisher(keys.detector_boxes(proc.vehicle, self.camera), DetectionBoxes, latest=False)
         self.seq = 0
-        self.received = 0
-        self.last_frame_seq: int | None = None
-        self.skipped = 0  # since the last published message
-        self.history: deque[int] = deque(maxlen=WINDOW)  # 1 = run, 0 = dropped while busy, per frame
+        self.ledger = FrameLedger("frames")
+        self.last_frame_mono = time.monotonic()
+        self.since_run = 0  # frames seen since the last run (every_k)
+        self.last_run_seq: int | None = None
         self.ms: deque[float] = deque(maxlen=50)
         self._tiles: tuple[tuple[int, int], list[Tile]] | None = None
         self._last_status = 0.0
@@ -74,34 +77,60 @@ class DetectorService:
         tiles = f" + {self.tiles_n} road tiles" if self.tiles_n else ""
         return f"model {self.det.name}, {self.det.input_size} px{tiles}, {runs}"
 
+    def arrived(self) -> int:
+        """Frames that reached the process and wait no more (received read before pending: never too many)."""
+        received = self.frames.received
+        return received - self.frames.pending()
+
+    def median_ms(self) -> float:
+        return float(np.median(self.ms)) if self.ms else 0.0
+
+    def shedding(self) -> str:
+        return self.ledger.shedding(self.median_ms(), f"detector.every_k {self.every_k}" if self.every_k > 1 else "")
+
     def update_status(self) -> None:
         now = time.monotonic()
         if now - self._last_status < 1.0:
             return
         self._last_status = now
-        dropped = self.history.count(0)
-        frac = dropped / len(self.history) if self.history else 0.0
-        ms = float(np.median(self.ms)) if self.ms else 0.0
-        text = f"{self.mode()}; {ms:.1f} ms per run; {dropped} of the last {len(self.history)} frames dropped busy"
-        if frac > BEHIND_FRACTION:
+        shedding = self.shedding() if now - self.last_frame_mono <= IDLE_S else ""
+        rt = self.ledger.realtime(self.arrived(), shedding)
+        text = (
+            f"{self.mode()}; {self.median_ms():.1f} ms per run; frames received {rt.received}, processed "
+            f"{rt.processed}, skipped {rt.shed}, dropped {rt.dropped}" + (f"; {shedding}" if shedding else "")
+        )
+        idle = now - self.last_frame_mono
+        if idle > IDLE_S:
+            self.proc.health.set_state("ok", f"{text}; no frame for {idle:.0f} s")
+        elif self.ledger.behind():
             self.proc.health.set_state("degraded", f"cannot keep up with the camera: {text}; raise detector.every_k")
         else:
             self.proc.health.set_state("ok", text)
+        self.proc.health.set_realtime(rt)
+
+    def take(self, batch: list[CameraFrame]) -> None:
+        """Frames out of the subscription at once (oldest first): the newest is run when every_k says so; the
+        others are shed (by every_k, or busy: a newer frame was taken instead)."""
+        self.ledger.saw([f.seq for f in batch], self.arrived())
+        self.proc.health.input("frames", len(batch))
+        due = []
+        for _ in batch:
+            self.since_run += 1
+            due.append(self.since_run >= self.every_k)
+        run = due[-1]
+        for d in due if not run else due[:-1]:
+            self.ledger.shed("busy" if run and d else "paced")
+            self.proc.health.input("frames_shed_busy" if run and d else "frames_skipped_every_k")
+        if run:
+            self.since_run = 0
+            self.handle(batch[-1])
+            self.ledger.took(batch[-1].stamp_ns, time.time_ns())
+        self.proc.health.set_realtime(self.ledger.realtime(self.arrived(), self.shedding()))
+        self.last_frame_mono = time.monotonic()  # after the work: idle counts from here
 
     def handle(self, frame: CameraFrame) -> None:
-        self.received += 1
-        self.proc.health.input("frames")
-        if self.last_frame_seq is not None and frame.seq > self.last_frame_seq + 1:
-            gap = frame.seq - self.last_frame_seq - 1
-            self.skipped += gap
-            self.history.extend([0] * min(gap, WINDOW))
-            self.proc.health.input("frames_dropped_busy", min(gap, WINDOW))
-        self.last_frame_seq = frame.seq
-        if (self.received - 1) % self.every_k:
-            self.skipped += 1
-            self.proc.health.input("frames_skipped_every_k")
-            return
-        self.history.append(1)
+        skipped = frame.seq - self.last_run_seq - 1 if self.last_run_seq is not None else 0
+        self.last_run_seq = frame.seq
         try:
             img = frame_image(frame)
         except FrameDecodeError as exc:
@@ -130,11 +159,10 @@ class DetectorService:
             scores=Array.from_numpy(dets.scores.astype(np.float32)),
             classes=Array.from_numpy(dets.classes.astype(np.int32)),
             model=self.det.name,
-            skipped_frames=self.skipped,
+            skipped_frames=max(0, skipped),
         )
         self.pub.put(msg)
         self.seq += 1
-        self.skipped = 0
         self.proc.health.output("boxes")
 
     def loop(self) -> None:
@@ -145,10 +173,21 @@ class DetectorService:
             self.proc.progress()
             got = self.inbox.next(RECV_TIMEOUT_S)
             if got is not None:
-                self.handle(got.msg)
+                self.take([got.msg, *(r.msg for r in self.inbox.buffered())])
             for last_error, n in self.inbox.new_decode_errors():
                 self.proc.health.error("decode", last_error, n)
             self.update_status()
+        rt = self.ledger.realtime(self.frames.received, "")
+        self.proc.health.set_realtime(rt)
+        log.info(
+            "detector stopping: frames_received=%d frames_processed=%d frames_skipped=%d frames_dropped=%d "
+            "lag_max=%.2fs",
+            rt.received,
+            rt.processed,
+            rt.shed,
+            rt.dropped,
+            rt.lag_max_s,
+        )
 
 
 def load_detector(cfg: Config) -> OnnxDetector:

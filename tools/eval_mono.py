@@ -60,7 +60,14 @@ def spearman_ci(x: list[float], y: list[float]) -> tuple[float | None, list[floa
 
 
 def run_drive(
-    mph: float, n: int, seed: int, span_m: tuple[float, float], stride: int, cache: Path, cfg_path: Path | None
+    mph: float,
+    n: int,
+    seed: int,
+    span_m: tuple[float, float],
+    stride: int,
+    cache: Path,
+    cfg_path: Path | None,
+    camera_every: int = 1,
 ) -> dict[str, Any]:
     cfg = load_config(cfg_path or shipped_config_path())
     cam_cfg = cfg.camera[cfg.mono.camera]
@@ -88,9 +95,10 @@ def run_drive(
     n_proc = 0
     for g in groups:
         ks = sorted({k for s in g for k in frames_for(traj, s, span_m[0], span_m[1], fps, sim.n_frames())})
+        ks = [k for k in ks if k % camera_every == 0]  # a camera at fps / camera_every: the others never exist
         pipe = MonoPipeline(cfg.mono, cam_cfg, pipe0.source)
         finals = []
-        for k in ks:
+        for i, k in enumerate(ks):
             fn = folder / f"{k:06d}.png"
             img = cv2.imread(str(fn)) if fn.exists() else None
             if img is None:
@@ -103,7 +111,7 @@ def run_drive(
             pose = traj.pose(t)
             stamp = START_NS + round(t * 1e9)
             pipe.push_speed(stamp, float(pose.speed[0]), float(pose.yaw_rate[0]))
-            if (k - ks[0]) % stride:  # the service at fps / stride: the frames between are earlier frames only
+            if i % stride:  # the service at fps / stride: the frames between are earlier frames only
                 pipe.remember(img, stamp)
                 continue
             t0 = time.perf_counter()
@@ -175,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from-m", type=float, default=13.0, help="frames from when a feature is this far ahead ...")
     ap.add_argument("--to-m", type=float, default=3.5, help="... until it is this far ahead of the rear axle")
     ap.add_argument("--stride", type=int, default=2, help="process every n-th frame (2: 15 FPS of a 30 FPS camera)")
+    ap.add_argument(
+        "--camera-every", type=int, default=1, help="the camera delivers every n-th frame only (6: a 5 FPS camera)"
+    )
     ap.add_argument("--cache", default="/tmp/mono-eval")
     ap.add_argument("--config", default=None)
     args = ap.parse_args(argv)
@@ -185,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         "potholes_per_speed": per_drive * args.drives,
         "span_m": [args.from_m, args.to_m],
         "stride": args.stride,
+        "camera_every": args.camera_every,
         "per_speed": {},
     }
     for mph in speeds:
@@ -197,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.stride,
                 Path(args.cache),
                 Path(args.config) if args.config else None,
+                args.camera_every,
             )
             for d in range(args.drives)
         ]

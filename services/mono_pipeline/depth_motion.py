@@ -6,8 +6,7 @@ The road's own image motion is removed by the warp, so the flow left is the para
 (about 3 % of the road's motion for 50 mm: docs/mono.md). For a current pixel u with residual flow f the
 earlier pixel is m = H(u + f); the point on u's ray at height h projects into the earlier frame at u0(h), and
 h is the least-squares solution of u0(0) + J h = m (J = du0/dh along the epipolar line). Everything runs on
-the ROI crop only. The frame gap is chosen from the speed: the baseline (distance driven between the two
-frames) targets ``baseline_m`` within [1, max_gap] frames.
+the ROI crop only. The earlier frame is chosen by the distance driven since it (services/mono_pipeline/earlier.py).
 """
 
 from __future__ import annotations
@@ -29,13 +28,6 @@ from services.mono_pipeline.depth_source import (
     robust_plane,
 )
 from services.mono_pipeline.triangulate import Heights, heights, plane_parallax
-
-
-def frame_gap(speed_mps: float, fps: float, baseline_m: float, max_gap: int) -> int:
-    """Frames between the earlier and the current frame for a baseline of about baseline_m at this speed."""
-    if speed_mps <= 0.1:
-        return max_gap
-    return int(min(max_gap, max(1, round(baseline_m * fps / speed_mps))))
 
 
 def make_flow(preset: str = "medium") -> cv2.DISOpticalFlow:

@@ -10,6 +10,7 @@ reported are those of the best measurement so far (nearest, cleanest road-plane 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -38,6 +39,7 @@ class Track:
     age: int = 1  # frames since the track began (measured or not)
     depths: list[float] = field(default_factory=list)
     seen_position_m: tuple[float, float] = (0.0, 0.0)  # where it was at newest_frame_stamp_ns
+    looked: bool = False  # had its second look (services/mono_pipeline/second_look.py)
 
     def __post_init__(self) -> None:
         self.seen_position_m = self.position_m
@@ -69,8 +71,16 @@ class TrackSet:
             p = motion.to_current(np.array([[t.position_m[0], t.position_m[1], 0.0]]))[0]
             t.position_m = (float(p[0]), float(p[1]))
 
-    def update(self, found: list[Measurement], stamp_ns: int) -> list[tuple[Track, Status]]:
-        """Associate this frame's measurements; returns the tracks to publish now with their status."""
+    def update(
+        self,
+        found: list[Measurement],
+        stamp_ns: int,
+        second_look: Callable[[Track], Measurement | None] | None = None,
+    ) -> list[tuple[Track, Status]]:
+        """Associate this frame's measurements; returns the tracks to publish now with their status.
+        ``second_look``: a track measured too few times that leaves the view measured once more in another
+        frame (services/mono_pipeline/second_look.py), in this frame's vehicle frame, or None; when it lands on
+        the same pothole it is one more hit."""
         pairs = sorted(
             (
                 (float(np.hypot(t.position_m[0] - m.position_m[0], t.position_m[1] - m.position_m[1])), ti, mi)
@@ -120,6 +130,8 @@ class TrackSet:
                 or (not self.confirmed(t) and t.missed >= TENTATIVE_MISSED)
             )  # a spike is forgotten soon
             if gone:
+                if t.position_m[0] < self.final_x_m:  # left the view measured once: a look in another frame
+                    self.look_again(t, second_look)  # (not one missed while in view: that is a spike's way)
                 if self.confirmed(t):
                     out.append((t, "final"))
                 continue
@@ -128,6 +140,28 @@ class TrackSet:
                 out.append((t, "provisional"))
         self.tracks = keep
         return out
+
+    @staticmethod
+    def distance(t: Track, m: Measurement) -> float:
+        return float(np.hypot(t.position_m[0] - m.position_m[0], t.position_m[1] - m.position_m[1]))
+
+    def look_again(self, t: Track, second_look: Callable[[Track], Measurement | None] | None) -> None:
+        """A track not confirmed that leaves the view (or the drive ends): its second look (once), one more hit
+        when it lands on the same pothole."""
+        if self.confirmed(t) or second_look is None or t.looked:
+            return
+        t.looked = True
+        again = second_look(t)
+        if again is not None and self.same(t, again, self.distance(t, again)):
+            self.add_look(t, again)
+
+    @staticmethod
+    def add_look(t: Track, m: Measurement) -> None:
+        """A second look's measurement of the track's pothole (another frame held): one more hit; the track's
+        measures stay those of the frames it was tracked in."""
+        t.hits += 1
+        if m.depth_max_m is not None:
+            t.depths.append(m.depth_max_m)
 
     def same(self, t: Track, m: Measurement, d: float) -> bool:
         """Is ``m`` (``d`` metres from the track's prediction) the track's pothole: within gate_m, or its centroid
@@ -166,8 +200,10 @@ class TrackSet:
                 twin.best = t.best
         self.tracks = sorted(kept, key=lambda t: t.track_id)
 
-    def flush(self) -> list[tuple[Track, Status]]:
-        """Every remaining track as final (the end of a drive)."""
+    def flush(self, second_look: Callable[[Track], Measurement | None] | None = None) -> list[tuple[Track, Status]]:
+        """Every remaining track as final (the end of a drive); those not confirmed have their second look."""
+        for t in self.tracks:
+            self.look_again(t, second_look)
         out: list[tuple[Track, Status]] = [(t, "final") for t in self.tracks if self.confirmed(t)]
         self.tracks = []
         return out

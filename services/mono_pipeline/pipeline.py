@@ -1,10 +1,12 @@
-"""The camera-only pipeline per frame: frame history and speed, the earlier frame for motion depth, ROIs
-(detector boxes or motion-depth candidates), analysis per ROI, tracks. Pure: no bus, no clock."""
+"""The camera-only pipeline per frame: frame history and odometry, the earlier frame for motion depth (chosen
+by the distance driven, from the frames held: any frame rate), ROIs (detector boxes or motion-depth candidates),
+analysis per ROI, tracks. Pure: no bus, no clock."""
 
 from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -14,13 +16,16 @@ from edge.config.schema import CameraConfig, MonoConfig
 from services.mono_pipeline.analyse import Measurement, analyse
 from services.mono_pipeline.band import BandSearch, BandSettings
 from services.mono_pipeline.camera_model import CameraModel
-from services.mono_pipeline.depth_motion import MotionDepth, frame_gap
+from services.mono_pipeline.depth_motion import MotionDepth
 from services.mono_pipeline.depth_source import Box, DepthError, DepthSource, FramePair
-from services.mono_pipeline.motion import PlanarMotion
-from services.mono_pipeline.observation import Status, Track, TrackSet
+from services.mono_pipeline.earlier import choose_earlier
+from services.mono_pipeline.observation import Status, Track, TrackSet, predicted_outline
+from services.mono_pipeline.odometry import Odometry
 from services.mono_pipeline.roi import boxes_from_detector, clip_box, merge_boxes
+from services.mono_pipeline.second_look import second_look
 
-MAX_SPEED_AGE_NS = 1_000_000_000
+MAX_SPEED_AGE_S = 1.0  # a speed sample further than this from a frame's stamp does not tell its motion
+HORIZON_MARGIN_PX = 8  # rows above the horizon are never looked at: the grey image starts this far above it
 TENTATIVE_FRAMES = 2  # a track measured once gets an ROI for this many frames after
 
 
@@ -53,7 +58,6 @@ class MonoPipeline:
     def __init__(self, cfg: MonoConfig, cam_cfg: CameraConfig, source: DepthSource | None = None) -> None:
         self.cfg = cfg
         self.cam = CameraModel.from_config(cam_cfg)
-        self.fps = cam_cfg.fps
         self.source = source if source is not None else make_source(cfg, self.cam)
         try:
             self.band: BandSearch | None = BandSearch(
@@ -76,41 +80,60 @@ class MonoPipeline:
         self.final_x_m = float(bottom) if np.isfinite(bottom) else 3.0
         self.tracks = TrackSet(cfg.gate_m, cfg.min_hits, cfg.max_missed_frames, self.final_x_m)
         self.frames: deque[tuple[int, np.ndarray]] = deque(maxlen=cfg.max_gap_frames + 3)
-        self.speed: tuple[int, float, float] | None = None  # stamp_ns, m/s, rad/s
+        self.odo = Odometry(max_age_s=MAX_SPEED_AGE_S)
         self.last_stamp_ns: int | None = None
         self.frame_count = 0
+        self.second_looks = 0  # second looks at tracks measured once (second_look.py), how many measured it
+        self.second_look_hits = 0
+        horizon = self.cam.project(self.cam.centre_v[None, :] + np.array([[1000.0, 0.0, 0.0]]))[0, 1]
+        self.road_top = int(np.clip(horizon - HORIZON_MARGIN_PX, 0, cam_cfg.height)) if np.isfinite(horizon) else 0
 
     def push_speed(self, stamp_ns: int, speed_mps: float, yaw_rate_rps: float | None) -> None:
-        self.speed = (stamp_ns, speed_mps, yaw_rate_rps or 0.0)
+        self.odo.push(stamp_ns, speed_mps, yaw_rate_rps)
 
     def speed_at(self, stamp_ns: int) -> tuple[float, float] | None:
-        if self.speed is None or abs(stamp_ns - self.speed[0]) > MAX_SPEED_AGE_NS:
-            return None
-        return self.speed[1], self.speed[2]
+        return self.odo.speed_at(stamp_ns)
 
-    def earlier_frame(self, stamp_ns: int, speed: float) -> tuple[int, np.ndarray] | None:
-        gap = frame_gap(speed, self.fps, self.cfg.baseline_m, self.cfg.max_gap_frames)
-        target = stamp_ns - gap * 1e9 / self.fps
-        older = [f for f in self.frames if f[0] < stamp_ns]
-        if not older:
-            return None
-        best = min(older, key=lambda f: abs(f[0] - target))
-        return best if abs(best[0] - target) < 0.75 * 1e9 / self.fps * max(1, gap) else None
+    def distance_at(self, stamp_ns: int) -> float | None:
+        """The odometry's distance travelled at ``stamp_ns`` (m; None where no speed covers it)."""
+        return self.odo.distance_at(stamp_ns)
+
+    def wanted_earlier(self, stamp_ns: int, stamps: list[int]) -> int | None:
+        """Of the frames offered (``stamps``, not held yet), the one to :meth:`remember` before processing the
+        frame at ``stamp_ns``: the best earlier frame when it is one of them, else None (a held frame is as good,
+        or none fits). Lets the service decode only the one frame it will use."""
+        best = choose_earlier(
+            stamp_ns, [f[0] for f in self.frames] + stamps, self.odo, self.cfg.baseline_m, self.cfg.max_baseline_m
+        )
+        return best if best is not None and best in stamps else None
+
+    def earlier_frame(self, stamp_ns: int) -> tuple[int, np.ndarray] | None:
+        """The held frame to pair with the frame at ``stamp_ns`` (services/mono_pipeline/earlier.py)."""
+        best = choose_earlier(
+            stamp_ns, [f[0] for f in self.frames], self.odo, self.cfg.baseline_m, self.cfg.max_baseline_m
+        )
+        return next((f for f in self.frames if f[0] == best), None) if best is not None else None
+
+    def gray(self, bgr: np.ndarray) -> np.ndarray:
+        """The grey image of the road: rows above the horizon (never looked at) left black."""
+        if bgr.ndim == 2:
+            return bgr
+        out = np.zeros(bgr.shape[:2], np.uint8)
+        out[self.road_top :] = cv2.cvtColor(bgr[self.road_top :], cv2.COLOR_BGR2GRAY)
+        return out
 
     def remember(self, bgr: np.ndarray, stamp_ns: int) -> None:
-        """Keep a frame that is not processed (dropped while busy) as a possible earlier frame."""
-        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
-        self.frames.append((stamp_ns, gray))
+        """Keep a frame that is not processed (shed) as a possible earlier frame."""
+        self.frames.append((stamp_ns, self.gray(bgr)))
 
     def process(self, bgr: np.ndarray, stamp_ns: int, boxes: np.ndarray | None = None) -> FrameResult:
         t0 = time.perf_counter()
-        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+        gray = self.gray(bgr)
         res = FrameResult([])
         sp = self.speed_at(stamp_ns)
-        if self.last_stamp_ns is not None and sp is not None:
-            dt = (stamp_ns - self.last_stamp_ns) / 1e9
-            if 0 < dt < 2.0:
-                step = PlanarMotion.from_speed(sp[0], sp[1], dt)
+        if self.last_stamp_ns is not None and 0 < stamp_ns - self.last_stamp_ns < 2_000_000_000:
+            step = self.odo.motion(self.last_stamp_ns, stamp_ns)
+            if step is not None:
                 self.tracks.predict(step)
                 if self.band is not None:
                     self.band.carry(step)
@@ -118,10 +141,10 @@ class MonoPipeline:
         found: list[Measurement] = []
         pair = FramePair(gray, stamp_ns, bgr=bgr if bgr.ndim == 3 else None)
         if self.source.needs_earlier or boxes is None:
-            prev = self.earlier_frame(stamp_ns, sp[0]) if sp is not None else None
-            if prev is not None and sp is not None:
+            prev = self.earlier_frame(stamp_ns)
+            if prev is not None:
                 pair.earlier, pair.earlier_stamp_ns = prev[1], prev[0]
-                pair.motion = PlanarMotion.from_speed(sp[0], sp[1], (stamp_ns - prev[0]) / 1e9)
+                pair.motion = self.odo.motion(prev[0], stamp_ns)
         rois: list[Box] = []
         if boxes is not None:
             rois = boxes_from_detector(boxes, gray.shape[1], gray.shape[0], self.cfg.max_rois)
@@ -155,11 +178,35 @@ class MonoPipeline:
                 if m is not None:
                     found.append(m)
         res.measured = len(found)
-        res.published = self.tracks.update(found, stamp_ns)
+        res.published = self.tracks.update(found, stamp_ns, self.second_look(stamp_ns))
         self.frames.append((stamp_ns, gray))
         self.frame_count += 1
         res.ms = (time.perf_counter() - t0) * 1e3
         return res
+
+    def second_look(self, stamp_ns: int) -> Callable[[Track], Measurement | None] | None:
+        """A track measured once that leaves the view, measured in another frame held (motion depth only: it
+        needs the frames held and their earlier frames)."""
+        if not self.source.needs_earlier:
+            return None
+
+        def again(t: Track) -> Measurement | None:
+            got = second_look(
+                predicted_outline(t),
+                stamp_ns,
+                t.last_stamp_ns,
+                self.frames,
+                self.odo,
+                self.cam,
+                self.source,
+                self.cfg,
+                self.final_x_m,
+            )
+            self.second_looks += 1
+            self.second_look_hits += got is not None
+            return got
+
+        return again
 
     def track_boxes(self, confirmed: bool) -> list[Box]:
         """The outlines of the confirmed (or the tentative: seen once, in the last TENTATIVE_FRAMES frames) open
@@ -186,4 +233,6 @@ class MonoPipeline:
         return [b for _, b in out]
 
     def flush(self) -> list[tuple[Track, Status]]:
-        return self.tracks.flush()
+        """Every open track final (the end of a drive), those measured once after their second look."""
+        look = self.second_look(self.last_stamp_ns) if self.last_stamp_ns is not None else None
+        return self.tracks.flush(look)
