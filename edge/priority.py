@@ -4,7 +4,7 @@ Fusion takes every sweep in order (a FIFO: a dropped sweep is a gap in the road 
 drivers must drain their sockets and serial lines, so they run at the default priority. The camera services work
 on the newest frame (latest wins) and shed frames when behind, and sync is background work: they are niced. The
 systemd units carry the same ``Nice=`` (tests/test_systemd_install.py checks it); the development launcher and
-the simulated-drive runs apply it to the children they start. The values are the process table's
+the simulated-drive runs give it to the children they start, before they exec. The values are the process table's
 (``edge/processes.py``).
 """
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 
 from edge.processes import KINDS, UnknownProcessError, lookup
 
@@ -29,13 +30,14 @@ def nice_of(process: str) -> int:
         return 0
 
 
-def apply_nice(process: str, pid: int) -> None:
-    """Lower the priority of the child ``pid`` running ``process`` to its niceness (a no-op at 0). A child
-    that is already gone, or a system that refuses, is logged and otherwise left alone."""
+def nice_in_child(process: str) -> Callable[[], None]:
+    """The ``preexec_fn`` that gives a child running ``process`` its niceness between fork and exec, when it
+    has one thread: every thread it starts later inherits it. (``setpriority`` on a running pid changes only its
+    main thread on Linux; the threads it had already started, Zenoh's among them, would keep the default.)"""
     n = nice_of(process)
-    if n <= 0:
-        return
-    try:
-        os.setpriority(os.PRIO_PROCESS, pid, n)
-    except OSError as exc:
-        log.warning("cannot set nice %d on %s pid=%d: %s", n, process, pid, exc)
+
+    def setup() -> None:
+        if n > 0:
+            os.setpriority(os.PRIO_PROCESS, 0, n)
+
+    return setup

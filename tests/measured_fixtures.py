@@ -8,9 +8,11 @@ from typing import Any
 
 import numpy as np
 
+from edge.messages import Health, RealTime
 from tools.sim import matcher
 from tools.sim.evaluate import goal_class_table, pothole_rows, size_table
 from tools.sim.geo import Anchor
+from tools.sim.realtime import drive_realtime, drive_summary, summarise
 from tools.sim.truth import size_class
 
 ORIGIN = (39.1361, -84.5186)
@@ -74,8 +76,11 @@ def truth_and_found(scale: float) -> tuple[dict[str, Any], list[dict[str, Any]]]
     return truth, found
 
 
-def eval_result(speeds: tuple[float, ...] = (30.0, 50.0), mono_ran: bool = False) -> dict[str, Any]:
-    """An eval --drives result of one drive per speed for `fusion` (and `mono` as null unless ``mono_ran``)."""
+def eval_result(
+    speeds: tuple[float, ...] = (30.0, 50.0), mono_ran: bool = False, one_cpu_hog: bool = False
+) -> dict[str, Any]:
+    """An eval --drives result of one drive per speed for `fusion` (and `mono` as null unless ``mono_ran``), on
+    2 CPUs (with ``one_cpu_hog``: run with `--cpus 1 --hog`); drive k lost k sweeps."""
     pipelines = ["fusion", "mono"]
     results: dict[str, list[matcher.MatchResult]] = {p: [] for p in pipelines}
     by_speed: dict[str, dict[str, Any]] = {}
@@ -88,6 +93,7 @@ def eval_result(speeds: tuple[float, ...] = (30.0, 50.0), mono_ran: bool = False
             by_speed.setdefault(f"{speed:g}", {})[p] = matcher.summarise([res])
             rows += pothole_rows(tr, found, res, pipeline=p, speed_mph=speed, seed=k, drive=f"d{k}")
     ran = {"fusion": True, "mono": mono_ran}
+    realtimes = [drive_realtime_of(k, (100, 80 - k, 20 + k)) for k in range(len(speeds))]  # drive k lost k sweeps
     return {
         "speeds_mph": list(speeds),
         "drives_per_speed": 1,
@@ -100,12 +106,76 @@ def eval_result(speeds: tuple[float, ...] = (30.0, 50.0), mono_ran: bool = False
         "by_goal_class": {p: goal_class_table([r for r in rows if r["pipeline"] == p]) for p in pipelines if ran[p]},
         "potholes": rows,
         "commit": None,
-        "drives": [{"speed_mph": s, "seed": k} for k, s in enumerate(speeds)],
+        "drives": [{"speed_mph": s, "seed": k, "realtime": realtimes[k]} for k, s in enumerate(speeds)],
+        "realtime_summary": summarise(realtimes, cpus=1 if one_cpu_hog else 2, confined=one_cpu_hog, hog=one_cpu_hog),
+    }
+
+
+def _health(process: str, rt: RealTime | None) -> Health:
+    return Health(
+        stamp_ns=1,
+        recv_mono_ns=1,
+        seq=9,
+        source=process,
+        process=process,
+        state="stopping",
+        pid=1,
+        uptime_s=9.0,
+        realtime=rt,
+    )
+
+
+def drive_realtime_of(sweeps_lost: int, frames: tuple[int, int, int]) -> dict[str, Any]:
+    """The `realtime` of one drive as tools/sim/realtime.py builds it from each process's final Health: the
+    Velodyne driver published 90 sweeps, fusion processed 90 - ``sweeps_lost`` of them (dropping as many), mono
+    received, processed and shed ``frames``; the tracker reported no counters (null)."""
+    received, processed, shed = frames
+    last = {
+        "driver-velodyne-roof": _health("driver-velodyne-roof", RealTime(unit="sweeps", published=90)),
+        "service-fusion": _health(
+            "service-fusion",
+            RealTime(
+                unit="sweeps",
+                received=90,
+                processed=90 - sweeps_lost,
+                dropped=sweeps_lost,
+                lag_s=0.1,
+                lag_max_s=0.4 + sweeps_lost,
+            ),
+        ),
+        "service-mono": _health(
+            "service-mono",
+            RealTime(unit="frames", received=received, processed=processed, shed=shed, lag_max_s=0.9),
+        ),
+        "service-tracker": _health("service-tracker", None),
+    }
+    return drive_realtime(last, last)
+
+
+def _cpu_figures(processes: dict[str, float], realtime: dict[str, Any], vehicle_cpus: int) -> dict[str, Any]:
+    total = sum(v for k, v in processes.items() if k.startswith(("driver-", "service-")))
+    return {
+        "processes": {
+            k: {"drive_pct": v, "idle_pct": 0.5, "in_system": k.startswith(("driver-", "service-"))}
+            for k, v in processes.items()
+        },
+        "system_drive_pct": total,
+        "system_idle_pct": 1.5,
+        "cores": 2,
+        "system_drive_pct_of_all_cores": total / 2,
+        "drive_s": 9.0,
+        "idle_s": 6.0,
+        "drive": {"speed_mph": 30.0, "length_m": 120.0, "potholes": 4, "seed": 1, "sensors": ["lidar"]},
+        "vehicle_cpus": vehicle_cpus,
+        "confined": vehicle_cpus == 1,
+        "realtime": realtime,
+        "realtime_summary": drive_summary(realtime),
     }
 
 
 def bench_result() -> dict[str, Any]:
-    """A bench --json result in the registry's format: three benchmarks, one failed, one the system CPU."""
+    """A bench --json result in the registry's format: four benchmarks, one failed, two the system CPU (on both
+    CPUs, and confined to one, where fusion lost 3 sweeps and mono shed frames)."""
     from tools.bench.registry import BenchReport, constant, stats
 
     frame = BenchReport("mono.service_frame", "one frame", stats([0.030, 0.031, 0.050]), "budget", constant(0.0667))
@@ -129,8 +199,30 @@ def bench_result() -> dict[str, Any]:
             "drive_s": 9.0,
             "idle_s": 6.0,
             "drive": {"speed_mph": 30.0, "length_m": 120.0, "potholes": 4, "seed": 1, "sensors": ["lidar"]},
+            "vehicle_cpus": 2,
+            "confined": False,
+            "realtime": drive_realtime_of(0, (150, 140, 10)),
+            "realtime_summary": drive_summary(drive_realtime_of(0, (150, 140, 10))),
         },
     )
-    rows = [frame.as_dict(), cpu.as_dict(), {"name": "velodyne.broken", "error": "RuntimeError: no | socket"}]
+    one = BenchReport(
+        "system.cpu_drive_1cpu",
+        "whole system on one CPU",
+        stats([90.0, 95.0, 99.0]),
+        "the same processes with no drive playing",
+        stats([5.0, 6.0]),
+        unit="%",
+        figures=_cpu_figures(
+            {"driver-velodyne-roof": 9.5, "service-fusion": 70.0, "sim-play": 4.5},
+            drive_realtime_of(3, (150, 60, 90)),
+            vehicle_cpus=1,
+        ),
+    )
+    rows = [
+        frame.as_dict(),
+        cpu.as_dict(),
+        one.as_dict(),
+        {"name": "velodyne.broken", "error": "RuntimeError: no | socket"},
+    ]
     rows[0]["wall_s"] = 1.0
     return {"benchmarks": rows, "wall_s": 10.0, "cores": 2, "commit": None}

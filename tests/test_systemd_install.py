@@ -230,20 +230,23 @@ def test_units_give_way_as_edge_priority_says() -> None:
     assert nice_of("service-fusion") == 0 and nice_of("service-mono") > 0
 
 
-def test_apply_nice_lowers_a_child_and_leaves_fusion_alone() -> None:
-    from edge.priority import apply_nice
+CHILD_THREADS_NICE = """
+import os, threading
+seen = {}
+t = threading.Thread(target=lambda: seen.update(t=os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+t.start(); t.join()
+print(os.getpriority(os.PRIO_PROCESS, 0), seen["t"])
+"""
 
-    kids = {
-        name: subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-        for name in ("service-mono", "service-fusion")
-    }
-    try:
-        for name, p in kids.items():
-            apply_nice(name, p.pid)
-        base = os.getpriority(os.PRIO_PROCESS, 0)
-        assert os.getpriority(os.PRIO_PROCESS, kids["service-mono"].pid) == min(base + 5, 19)
-        assert os.getpriority(os.PRIO_PROCESS, kids["service-fusion"].pid) == base
-    finally:
-        for p in kids.values():
-            p.kill()
-            p.wait()
+
+def test_nice_in_child_lowers_every_thread_of_a_child_and_leaves_fusion_alone() -> None:
+    from edge.priority import nice_in_child
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    for name, want in (("service-mono", min(base + 5, 19)), ("service-fusion", base)):
+        out = subprocess.run(
+            [sys.executable, "-c", CHILD_THREADS_NICE], preexec_fn=nice_in_child(name), capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stderr
+        main, thread = (int(v) for v in out.stdout.split())
+        assert (main, thread) == (want, want), name

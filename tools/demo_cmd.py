@@ -2,7 +2,10 @@
 
 Renders the default drive (cached by its inputs), starts every driver and service as its own process,
 plays the drive through the real interfaces, waits for it to end, and prints the potholes found beside the
-truth. Writes DIR/queue.sqlite, DIR/truth.json and DIR/report.json, and says how to sync.
+truth. Writes DIR/queue.sqlite, DIR/truth.json and DIR/report.json, and says how to sync. `--cpus N` confines
+every vehicle process to N CPUs (tools/sim/cpu_limit.py); when the computer was too slow to keep up and LiDAR
+sweeps were lost, a warning line on stderr says so (tools/sim/realtime.py), so a slow machine is not mistaken
+for a bad pipeline.
 """
 
 from __future__ import annotations
@@ -36,6 +39,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", default="demo-out", help="output folder")
     parser.add_argument("--rate", type=float, default=1.0, help="play faster (>1) or slower than real time")
+    parser.add_argument(
+        "--cpus",
+        type=int,
+        default=None,
+        metavar="N",
+        help="confine every vehicle process (drivers, services, tracker) to N CPUs; sim play runs on the others",
+    )
 
 
 def _fmt(v: float | None, scale: float = 1.0, digits: int = 0) -> str:
@@ -75,9 +85,15 @@ def run(args: argparse.Namespace) -> int:
     except CliError as exc:
         return fail(str(exc))
     from tools.sim import matcher, scenario, truth
+    from tools.sim.cpu_limit import CpuLimitError, available_cpus, vehicle_cpus
     from tools.sim.drive_cache import rendered_drive
+    from tools.sim.realtime import summarise, too_slow_warning
     from tools.sim.system_run import run_system
 
+    try:
+        cpus = vehicle_cpus(args.cpus)
+    except CpuLimitError as exc:
+        return fail(str(exc))
     try:
         sc = scenario.load(args.scenario)
     except (OSError, ValueError) as exc:
@@ -91,8 +107,14 @@ def run(args: argparse.Namespace) -> int:
     render_s = time.monotonic() - t0
     log.info("drive %s (%s in %.1f s)", drive, "cached" if cached else "rendered", render_s)
     t0 = time.monotonic()
-    result = run_system(drive, out / "run", args.config, rate=args.rate)
+    result = run_system(drive, out / "run", args.config, rate=args.rate, cpus=cpus)
     run_s = time.monotonic() - t0
+    realtime = summarise(
+        [result.info.get("realtime") or {}],
+        cpus=len(cpus) if cpus is not None else len(available_cpus()),
+        confined=cpus is not None,
+        hog=False,
+    )
     tr = truth.read(drive / "truth.json")
     shutil.copy(drive / "truth.json", out / "truth.json")
     if result.queue.exists():
@@ -105,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
         "cached": cached,
         "run_s": round(run_s, 1),
         "run": result.info,
+        "realtime_summary": realtime,
         "pipelines": {},
     }
     shown = None
@@ -134,6 +157,10 @@ def run(args: argparse.Namespace) -> int:
         )
         + "\n"
     )
+    warning = too_slow_warning(realtime)
+    if warning is not None:
+        out_stream.flush()  # the warning comes after the table it qualifies
+        log.warning("%s", warning)
     out_stream.write(f"\nwrote {out / 'queue.sqlite'}, {out / 'truth.json'}, {out / 'report.json'}\n")
     out_stream.write(f"sync it: pothole sync --queue {out / 'queue.sqlite'} --to file:{out / 'potholes.gpkg'}\n")
     return 0

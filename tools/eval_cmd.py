@@ -2,12 +2,16 @@
 
     pothole eval --truth truth.json --found found.json [--json]
     pothole eval --drives N --speeds 30,40,50 [--seed S] [--pipeline fusion|mono|both] [--json] [--plots DIR]
+                 [--cpus N] [--hog]
 
 The first scores one list of found potholes (format: tools/sim/matcher.py, docs/sim.md). The second renders
 N random drives per speed, plays each through the whole system with `sim play` and aggregates per pipeline
 (overall, per speed, per size class, and one row per pothole); a pipeline whose service does not exist yet
 reports null. `--plots DIR` also writes the PNGs of tools/sim/plots.py (needs the optional extra `plots`,
-matplotlib; checked before anything runs). Exit 0 when the run completed.
+matplotlib; checked before anything runs). `--cpus N` confines every vehicle process to N CPUs (the simulator
+runs on the others; N must be smaller than the CPUs available), `--hog` runs a busy loop on the vehicle's CPUs;
+each drive reports how every process kept up (`realtime`) and the run a `realtime_summary`. Exit 0 when the
+run completed, 2 on bad arguments.
 """
 
 from __future__ import annotations
@@ -37,6 +41,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--rate", type=float, default=1.0, help="sim play rate")
     parser.add_argument("--work", default=None, help="folder for rendered drives (cached by their inputs)")
+    parser.add_argument(
+        "--cpus",
+        type=int,
+        default=None,
+        metavar="N",
+        help="confine every vehicle process (drivers, services, tracker) to N CPUs; sim play runs on the others",
+    )
+    parser.add_argument(
+        "--hog",
+        action="store_true",
+        help="run a busy-loop process per vehicle CPU beside the vehicle (a busy computer)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
         "--plots",
@@ -93,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if args.drives is None:
         log.error("give --truth and --found, or --drives N")
         return 2
+    from tools.sim.cpu_limit import CpuLimitError, vehicle_cpus
     from tools.sim.evaluate import evaluate
 
     try:
@@ -100,7 +117,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError:
         log.error("--speeds must be a comma list of numbers, got %r", args.speeds)
         return 2
-    result = evaluate(args, speeds)
+    try:
+        cpus = vehicle_cpus(args.cpus)
+    except CpuLimitError as e:
+        log.error("%s", e)
+        return 2
+    result = evaluate(args, speeds, cpus)
     if args.plots:
         _write_plots(result, args.plots)
     if args.json:

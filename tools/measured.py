@@ -375,6 +375,97 @@ def cpu_table(bench: dict[str, Any]) -> list[str]:
     return [head, "", *_table(["process", "driving (% of one core)", "idle (% of one core)"], rows)]
 
 
+REALTIME_BENCHES = ("system.cpu_drive", "system.cpu_drive_1cpu")
+
+
+def _counts(row: Any) -> str:
+    """A process's final counters: received / processed / dropped / shed / published and the unit."""
+    if not isinstance(row, dict):
+        return "not reported"
+    n = [_num(row.get(k), "{:.0f}") for k in ("received", "processed", "dropped", "shed", "published")]
+    return " / ".join(n) + f" {row.get('unit', '')}".rstrip()
+
+
+def _sweeps(summary: Any) -> str:
+    if not isinstance(summary, dict) or not isinstance(summary.get("sweeps_dropped"), int):
+        return "not reported"
+    return f"{summary['sweeps_dropped']} of {summary.get('sweeps_published')}"
+
+
+def _frames(summary: Any) -> str:
+    if not isinstance(summary, dict) or not isinstance(summary.get("frames_processed"), int):
+        return "not reported"
+    return f"{summary['frames_processed']} of {summary.get('frames_received')}" + (
+        f" (shed {summary['frames_shed']})" if isinstance(summary.get("frames_shed"), int) else ""
+    )
+
+
+def _eval_realtime(ev: dict[str, Any]) -> list[str]:
+    """One sentence on how the evaluation's own drives kept up (its `realtime_summary`), when it has one."""
+    rs = ev.get("realtime_summary")
+    if not isinstance(rs, dict):
+        return []
+    on = f"{rs.get('cpus')} CPU" + ("" if rs.get("cpus") == 1 else "s") + (" (`--cpus`)" if rs.get("confined") else "")
+    if rs.get("hog"):
+        on += " beside a CPU hog (`--hog`)"
+    lag = rs.get("lag_max_s")
+    return [
+        f"The evaluation's drives above (the vehicle on {on}): sweeps dropped {_sweeps(rs)}, frames processed by "
+        f"mono {_frames(rs)}, worst lag of any process {_num(lag, '{:.2f}', ' s')}.",
+        "",
+    ]
+
+
+def realtime_table(bench: dict[str, Any], ev: dict[str, Any]) -> list[str]:
+    """Per process: its CPU and how it kept up (its final counters) on the same drive with the vehicle on all
+    the machine's CPUs and confined to one (`system.cpu_drive`, `system.cpu_drive_1cpu`); then sweeps dropped
+    and the mono service's frames processed, and the evaluation's own drives."""
+    runs = [_bench(bench, name) for name in REALTIME_BENCHES]
+    if all(r is None for r in runs):
+        return [f"`{REALTIME_BENCHES[0]}` and `{REALTIME_BENCHES[1]}` did not run (see the performance table).", ""]
+    figs: list[dict[str, Any]] = [(r or {}).get("figures", {}) for r in runs]
+    n = figs[0].get("vehicle_cpus", figs[0].get("cores", "all"))
+    cols = [f"{n} CPUs", "1 CPU"]
+    names: set[str] = set()
+    for f in figs:
+        names |= set(f.get("processes", {})) | set(f.get("realtime", {}))
+
+    def in_system(name: str) -> bool:
+        return name.startswith(("driver-", "service-"))
+
+    rows: list[list[str]] = []
+    for name in sorted(names, key=lambda x: (not in_system(x), x)):
+        cpu = [_num(f.get("processes", {}).get(name, {}).get("drive_pct"), "{:.1f}", " %") for f in figs]
+        if not in_system(name):
+            rows.append([f"{name} (not the system)", *cpu, "–", "–", "–"])
+            continue
+        rt = [f.get("realtime", {}).get(name) if f else None for f in figs]
+        lag = " / ".join(_num((r or {}).get("lag_max_s"), "{:.2f}", " s") for r in rt)
+        rows.append([name, *cpu, *[_counts(r) if f else "–" for r, f in zip(rt, figs, strict=True)], lag])
+    rows.append(["**system total**", *[_num(f.get("system_drive_pct"), "{:.1f}", " %") for f in figs], "", "", ""])
+    summaries = [f.get("realtime_summary") if f else None for f in figs]
+    rows.append(["**sweeps dropped**", "", "", *[_sweeps(x) for x in summaries], ""])
+    rows.append(["**frames processed (mono)**", "", "", *[_frames(x) for x in summaries], ""])
+    header = [
+        "process",
+        f"CPU, {cols[0]} (% of one core)",
+        f"CPU, {cols[1]}",
+        f"received / processed / dropped / shed / published, {cols[0]}",
+        f"the same, {cols[1]}",
+        f"lag max, {cols[0]} / {cols[1]}",
+    ]
+    d = figs[0].get("drive") or figs[1].get("drive") or {}
+    head = (
+        f"The same {d.get('length_m', '?')} m drive at {d.get('speed_mph', '?')} mph with the vehicle's processes "
+        f"on all {n} CPUs (`{REALTIME_BENCHES[0]}`, the simulator beside them) and confined to one CPU "
+        f"(`{REALTIME_BENCHES[1]}`, `pothole eval --cpus 1`: the simulator on the others). CPU is "
+        "% of one core over the drive; the counts are each process's final health counters (fusion counts sweeps, "
+        "mono and the detector frames; `not reported`: the process published none). A sweep is dropped when the "
+        "Velodyne driver published it and fusion never processed it."
+    )
+    return [head, "", *_table(header, rows), "", *_eval_realtime(ev)]
+
+
 def eval_command(ev: dict[str, Any]) -> str:
     speeds = ",".join(f"{float(s):g}" for s in ev.get("speeds_mph") or [])
     cmd = f"pothole eval --drives {ev.get('drives_per_speed')} --speeds {speeds}"
@@ -385,6 +476,11 @@ def eval_command(ev: dict[str, Any]) -> str:
     pipes = list(ev.get("pipelines") or {})
     if len(pipes) == 1:
         cmd += f" --pipeline {pipes[0]}"
+    rs = ev.get("realtime_summary") or {}
+    if rs.get("confined"):
+        cmd += f" --cpus {rs.get('cpus')}"
+    if rs.get("hog"):
+        cmd += " --hog"
     return cmd + " --json"
 
 
@@ -480,6 +576,9 @@ def section(
         "",
         *cpu_table(bench),
         "",
+        f"### Real time (`{REALTIME_BENCHES[0]}`, `{REALTIME_BENCHES[1]}`)",
+        "",
+        *realtime_table(bench, ev),
     ]
     if plots_dir and plots_present:
         lines += [f"### Plots (`--plots {plots_dir}`)", ""]

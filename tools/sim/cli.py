@@ -32,6 +32,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-camera", action="store_true", help="do not start the camera driver's playback")
     p.add_argument("--ready-file", default=None, help="touch this file once every interface is up")
     p.add_argument(
+        "--driver-cpus",
+        default=None,
+        metavar="LIST",
+        help="confine the camera driver it starts to these CPUs, e.g. 1 or 2,3 (what `eval --cpus` gives the "
+        "vehicle; play itself keeps its own)",
+    )
+    p.add_argument(
         "--device-wait",
         type=float,
         default=10.0,
@@ -74,8 +81,14 @@ def run(args: argparse.Namespace) -> int:
             f"{len(sc.distractors)} distractors; files: {', '.join(m['files'].values())}"
         )
         return 0
+    from tools.sim.cpu_limit import CpuLimitError, parse_cpu_list
     from tools.sim.play import play
 
+    try:
+        driver_cpus = parse_cpu_list(args.driver_cpus) if args.driver_cpus is not None else None
+    except CpuLimitError as e:
+        log.error("--driver-cpus: %s", e)
+        return 2
     return play(
         cfg,
         Path(args.drive),
@@ -84,4 +97,5 @@ def run(args: argparse.Namespace) -> int:
         ready_file=args.ready_file,
         config_path=args.config,
         device_wait_s=args.device_wait,
+        driver_cpus=driver_cpus,
     )

@@ -8,7 +8,9 @@ or is disabled in the config, reports null.
 
 Beside the contract's keys (docs/sim.md) the result holds `by_speed` ({speed: {pipeline: figures}}), `by_size`
 ({pipeline: {size class: figures of that class's potholes}}), `potholes` (one row per true pothole per pipeline
-and drive: truth, what was found for it, signed errors; the plots' input, tools/sim/plots.py) and `commit`.
+and drive: truth, what was found for it, signed errors; the plots' input, tools/sim/plots.py) and `commit`;
+each drive its `realtime` (every process's final counters, tools/sim/realtime.py) and the result a
+`realtime_summary` over all drives (with `--cpus N` the vehicle ran on N CPUs, tools/sim/cpu_limit.py).
 """
 
 from __future__ import annotations
@@ -24,8 +26,11 @@ import numpy as np
 from edge.config import load_config
 from tools.measured import git_commit
 from tools.sim import matcher, truth
+from tools.sim.cpu_limit import available_cpus
 from tools.sim.drive_cache import cache_root, rendered_drive
 from tools.sim.placed import TruePose, placed_by_truth
+from tools.sim.realtime import drive_summary
+from tools.sim.realtime import summarise as realtime_summary
 from tools.sim.scenario import random_scenario
 from tools.sim.system_run import module_exists, run_system
 from tools.sim.truth import SIZE_CLASSES
@@ -196,8 +201,10 @@ def goal_class_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
+def evaluate(args: argparse.Namespace, speeds: list[float], cpus: frozenset[int] | None = None) -> dict[str, Any]:
+    """Every drive of ``args`` through the whole system; ``cpus``: the vehicle's CPUs (None: not confined)."""
     cfg = load_config(args.config)
+    hog = bool(getattr(args, "hog", False))
     pipelines = list(ALL_PIPELINES) if args.pipeline in (None, "all") else [args.pipeline]
     sensors = sensors_for(pipelines, cfg.detector.enabled)
     work = Path(args.work) if args.work else cache_root().parent / "eval"
@@ -214,7 +221,7 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
             sc = random_scenario(args.potholes, seed, speed)
             drive, cached = rendered_drive(sc, cfg, sensors, root=work / "drives")
             render_s = time.monotonic() - t0
-            run = run_system(drive, work / "runs" / drive.name, args.config, rate=args.rate)
+            run = run_system(drive, work / "runs" / drive.name, args.config, rate=args.rate, cpus=cpus, hog=hog)
             tr = truth.read(drive / "truth.json")
             entry: dict[str, Any] = {
                 "speed_mph": speed,
@@ -241,13 +248,20 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
                         items = placed_by_truth(sc, run.messages, p, float(run.info["wall_start_s"]), pose)
                         placed.setdefault(p, []).append(matcher.match(tr, items))
             drives.append(entry)
+            rt = drive_summary(run.info.get("realtime") or {})
             log.info(
-                "drive %s at %g mph: render %.1f s (cached %s), play %.1f s",
+                "drive %s at %g mph: render %.1f s (cached %s), play %.1f s, sweeps dropped %s of %s, "
+                "mono frames processed %s of %s, lag max %s s",
                 drive.name,
                 speed,
                 render_s,
                 cached,
                 run.info.get("play_s", 0.0),
+                rt["sweeps_dropped"],
+                rt["sweeps_published"],
+                rt["frames_processed"],
+                rt["frames_received"],
+                rt["lag_max_s"],
             )
     figures = {p: (matcher.summarise(results[p]) if ran[p] else None) for p in pipelines}
     for p, fig in figures.items():
@@ -273,4 +287,10 @@ def evaluate(args: argparse.Namespace, speeds: list[float]) -> dict[str, Any]:
         "rate": args.rate,
         "commit": git_commit(),
         "drives": drives,
+        "realtime_summary": realtime_summary(
+            [d.get("realtime") or {} for d in drives],
+            cpus=len(cpus) if cpus is not None else len(available_cpus()),
+            confined=cpus is not None,
+            hog=hog,
+        ),
     }

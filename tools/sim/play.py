@@ -5,7 +5,8 @@ timestamps (us past the hour) and the GPRMC of position packets, NMEA UTC times 
 stamps (the camera driver gets ``--epoch-ns W``). Then, paced by the drive's own times divided by --rate:
 Velodyne packets go by UDP to the configured host and data/position ports, NMEA into a pseudo-terminal linked
 at GnssConfig.port, CAN frames through a fake slcan adapter on a pseudo-terminal linked at CanConfig.channel
-(tools/slcan_adapter.py), and the camera driver plays the video, linked at CameraConfig.source.
+(tools/slcan_adapter.py), and the camera driver plays the video, linked at CameraConfig.source (confined to
+--driver-cpus when given: it is a vehicle process, `pothole eval --cpus`).
 With --rate other than 1 only the pacing changes (device times keep their real spacing).
 """
 
@@ -32,6 +33,7 @@ import can
 
 from drivers.camera_stamps import sidecar_path
 from edge.config.schema import Config
+from tools.sim.cpu_limit import confine
 from tools.sim.gnss import rebase_line
 from tools.sim.pcap import read_udp
 from tools.slcan_adapter import FakeSlcanAdapter, PtyLink
@@ -107,7 +109,9 @@ def play(
     ready_file: str | None = None,
     config_path: str | None = None,
     device_wait_s: float = DEVICE_WAIT_S,
+    driver_cpus: frozenset[int] | None = None,
 ) -> int:
+    """Play ``drive``; ``driver_cpus`` confines the camera driver it starts (a vehicle process) to those CPUs."""
     try:
         manifest = json.loads((drive / "drive.json").read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -165,7 +169,9 @@ def play(
         cmd = [sys.executable, "-m", "edge", "driver", "camera", "--name", name, "--epoch-ns", str(int(wall0 * 1e9))]
         if config_path:
             cmd += ["--config", config_path]
-        cam_proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)  # stdout is data
+        cam_proc = subprocess.Popen(  # stdout is data
+            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, preexec_fn=confine(driver_cpus)
+        )
     if ready_file:
         Path(ready_file).touch()
     log.info(

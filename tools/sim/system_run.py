@@ -6,6 +6,15 @@ loopback ports and to its own folder, so runs never collide with each other or w
 Found potholes: `both` is the real tracker's queue; `fusion` and `mono` come from replaying what the tracker
 received (fixes, speeds, observations, recorded on the bus during the drive) through the same tracker engine
 with one pipeline's observations only.
+
+Real time: every process's last Health (its final counters) and the CPUs its threads were allowed are recorded
+(tools/sim/health_record.py) into ``info["realtime"]`` (tools/sim/realtime.py) and ``info["affinity"]``. With
+``cpus`` (`--cpus N`, tools/sim/cpu_limit.py) every vehicle process, the camera driver that `sim play` starts
+included, is confined to those CPUs from before it starts, and `sim play` to the others; with ``hog`` a
+busy loop per vehicle CPU runs beside them from the drive's start until the last process has stopped
+(tools/sim/hog.py). After the drive the run waits (at most ``CATCH_UP_MAX_S``) until fusion has worked
+through every sweep that reached it before stopping the drivers, so a slow computer shows as lag, and a sweep
+counts as dropped only when it was really lost.
 """
 
 from __future__ import annotations
@@ -19,6 +28,7 @@ import subprocess
 import sys
 import time
 import tomllib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,18 +38,27 @@ import tomli_w
 from edge import keys
 from edge.bus import Bus
 from edge.config import Config, load_config, shipped_config_path
-from edge.messages import Message
-from edge.priority import apply_nice
+from edge.messages import Health, Message
+from edge.priority import nice_in_child
 from edge.processes import STOP_DRIVERS, STOP_SERVICES, STOP_TRACKER, lookup, processes
 from tools.net import free_port
 from tools.sim import bus_record
+from tools.sim.cpu_limit import available_cpus, confine, cpus_allowed, format_cpus
 from tools.sim.found import found_from_queue, track_offline
+from tools.sim.health_record import HealthRecorder
+from tools.sim.hog import start_hogs, stop_hogs
+from tools.sim.realtime import FUSION, VELODYNE_PREFIX, drive_realtime
 
 log = logging.getLogger("tools.sim.system_run")
 
 PIPELINES = ("fusion", "mono", "both")
 START_TIMEOUT_S = 30.0
+START_PER_PROCESS_S = 15.0  # under a CPU limit the processes start one after another on the CPUs they share
 SETTLE_S = 1.5
+CATCH_UP_MAX_S = 30.0
+STABLE_S = 1.5  # counters unchanged this long (the health messages come at 1 Hz): nothing more is coming
+FINAL_HEALTH_WAIT_S = 3.0
+HOG_MAX_S = 1800.0  # a hog's own bound; the run stops it once the last process has stopped
 PLAYED_BY_SIM = ("camera",)  # the kinds `sim play` starts itself
 STOP_STAGES = (STOP_DRIVERS, STOP_SERVICES, STOP_TRACKER)
 
@@ -117,8 +136,79 @@ def _stop(procs: list[Started], grace_s: float = 8.0) -> dict[str, int]:
     return codes
 
 
-def run_system(drive: Path, folder: Path, base_config: str | None, rate: float = 1.0) -> RunResult:
-    """Play ``drive`` through the whole system; results and logs in ``folder`` (emptied of an old queue)."""
+def start_timeout_s(processes: int, cpus: frozenset[int] | None) -> float:
+    """How long the processes may take to come up: START_TIMEOUT_S, more when they share fewer CPUs."""
+    if cpus is None:
+        return START_TIMEOUT_S
+    return max(START_TIMEOUT_S, START_PER_PROCESS_S * processes / len(cpus))
+
+
+def sweeps_settled(last: Mapping[str, Health], history: dict[str, tuple[int, float]], now: float) -> bool | None:
+    """Whether fusion has worked through every sweep that reached it and no more are coming: the Velodyne
+    drivers' ``published`` and fusion's ``received`` unchanged for STABLE_S, and fusion's processed + dropped +
+    shed at least its received. None when they report no counters (nothing to wait for). ``history`` keeps,
+    per counter, its last value and since when it has held it."""
+    rt = drive_realtime([], last)
+    fusion = rt.get(FUSION)
+    lidars = {n: r for n, r in rt.items() if n.startswith(VELODYNE_PREFIX)}
+    if fusion is None or not lidars or any(r is None for r in lidars.values()):
+        return None
+    counters = {f"{n}.published": int(r["published"]) for n, r in lidars.items() if r is not None}
+    counters[f"{FUSION}.received"] = int(fusion["received"])
+    stable = True
+    for key, value in counters.items():
+        old = history.get(key)
+        if old is None or old[0] != value:
+            history[key] = (value, now)
+        stable = stable and now - history[key][1] >= STABLE_S
+    handled = int(fusion["processed"]) + int(fusion["dropped"]) + int(fusion["shed"])
+    return stable and handled >= int(fusion["received"])
+
+
+def _catch_up(health: HealthRecorder, max_s: float) -> float | None:
+    """Wait until fusion has settled (:func:`sweeps_settled`), at most ``max_s``; the seconds waited, None when
+    there was nothing to wait on."""
+    t0 = time.monotonic()
+    history: dict[str, tuple[int, float]] = {}
+    while True:
+        now = time.monotonic()
+        settled = sweeps_settled(health.latest(), history, now)
+        if settled is None:
+            return None
+        if settled:
+            return round(now - t0, 2)
+        if now - t0 >= max_s:
+            log.warning("fusion had not worked through its sweeps %.0f s after the drive; stopping anyway", max_s)
+            return round(now - t0, 2)
+        time.sleep(0.25)
+
+
+def _child_setup(process: str, cpus: frozenset[int] | None) -> Callable[[], None]:
+    """What a vehicle process gets between fork and exec: its niceness (the camera services give way to fusion
+    as systemd's units do) and, under ``--cpus``, its CPUs; both inherited by every thread it starts."""
+    nice = nice_in_child(process)
+    limit = confine(cpus)
+
+    def setup() -> None:
+        nice()
+        if limit is not None:
+            limit()
+
+    return setup
+
+
+def run_system(
+    drive: Path,
+    folder: Path,
+    base_config: str | None,
+    rate: float = 1.0,
+    cpus: frozenset[int] | None = None,
+    hog: bool = False,
+) -> RunResult:
+    """Play ``drive`` through the whole system; results and logs in ``folder`` (emptied of an old queue).
+
+    ``cpus``: confine every vehicle process to these CPUs (tools/sim/cpu_limit.vehicle_cpus) and `sim play`
+    to the others; ``hog``: run a busy loop per vehicle CPU beside them (on all CPUs without ``cpus``)."""
     folder.mkdir(parents=True, exist_ok=True)
     for old in ("queue.sqlite", "queue.sqlite-wal", "queue.sqlite-shm"):
         (folder / old).unlink(missing_ok=True)
@@ -127,35 +217,54 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
     logs = folder / "logs"
     logs.mkdir(exist_ok=True)
     queue = folder / "queue.sqlite"
+    avail = available_cpus()
+    sim_cpus = avail - cpus if cpus is not None else None
     procs: list[Started] = []
-    info: dict[str, Any] = {}
+    hogs: list[subprocess.Popen[bytes]] = []
+    info: dict[str, Any] = {
+        "cpus": sorted(cpus) if cpus is not None else None,
+        "sim_cpus": sorted(sim_cpus) if sim_cpus is not None else None,
+        "hog": hog,
+    }
     with Bus(cfg, None) as bus:
         recorder = bus_record.BusRecorder(bus)
+        health = HealthRecorder(bus)
         try:
             for name, argv in _processes(cfg):
                 f = (logs / f"{name}.log").open("wb")
                 cmd = [sys.executable, "-m", "edge", *argv, "--config", str(config)]
-                popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=f)
-                apply_nice(name, popen.pid)  # the camera services give way to fusion as systemd's units do
+                popen = subprocess.Popen(
+                    cmd,
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.DEVNULL,
+                    stderr=f,
+                    preexec_fn=_child_setup(name, cpus),
+                )
                 procs.append(Started(name, popen))
                 f.close()
             want = {keys.liveliness(cfg.vehicle.id, p.name) for p in procs}
-            deadline = time.monotonic() + START_TIMEOUT_S
+            deadline = time.monotonic() + start_timeout_s(len(procs), cpus)
             while want - set(bus.alive(keys.all_liveliness(cfg.vehicle.id), timeout=0.5)):
                 if time.monotonic() > deadline or any(p.popen.poll() is not None for p in procs):
                     dead = [p.name for p in procs if p.popen.poll() is not None]
                     raise RuntimeError(f"processes did not come up (exited: {dead}); logs in {logs}")
                 time.sleep(0.2)
             time.sleep(SETTLE_S)  # drivers open their devices once their sessions are up
+            if hog:
+                hogs = start_hogs(cpus if cpus is not None else avail, HOG_MAX_S)
+                info["hog_cpus"] = sorted(set().union(*(cpus_allowed(h.pid) or set() for h in hogs)))
             t0 = time.monotonic()
             with (logs / "sim-play.log").open("wb") as f:
                 cmd = [sys.executable, "-m", "edge", "sim", "play", str(drive), "--rate", str(rate)]
+                if cpus is not None:
+                    cmd += ["--driver-cpus", format_cpus(cpus)]  # the camera driver it starts is a vehicle process
                 play = subprocess.run(
                     [*cmd, "--config", str(config)],
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.PIPE,
                     stderr=f,
                     timeout=900,
+                    preexec_fn=confine(sim_cpus),
                 )
             info["play_rc"] = play.returncode
             info["play_s"] = round(time.monotonic() - t0, 2)
@@ -166,6 +275,7 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
             except (IndexError, json.JSONDecodeError, KeyError):
                 info["sent"] = None
             time.sleep(SETTLE_S)  # the last sweeps and frames through the services
+            info["caught_up_s"] = _catch_up(health, CATCH_UP_MAX_S)
         finally:
             stage = {p.name: lookup(p.name).kind.stop_stage for p in procs}
             drivers, services, tracker = ([p for p in procs if stage[p.name] == s] for s in STOP_STAGES)
@@ -174,7 +284,15 @@ def run_system(drive: Path, folder: Path, base_config: str | None, rate: float =
             time.sleep(0.5)
             codes.update(_stop(tracker))  # the tracker makes every open track final and writes it
             info["exit_codes"] = codes
+            stop_hogs(hogs)
+        reported = set(health.latest()) | {p.name for p in procs}
+        missing = health.wait_final(reported, FINAL_HEALTH_WAIT_S)
+        if missing:
+            log.warning("no stop message (final counters) from %s", ", ".join(missing))
+        last, affinity = health.stop()
         messages = recorder.stop()
+    info["realtime"] = drive_realtime([p.name for p in procs], last)
+    info["affinity"] = affinity
     bus_record.save(messages, folder / "bus.rec")
     info["processes"] = [p.name for p in procs]
     info["recorded"] = {
