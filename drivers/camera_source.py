@@ -10,7 +10,9 @@ A source string (``camera.<name>.source``) is one of:
   configured FPS (:class:`CaptureSource`).
 
 Readers return a :class:`Grab` (BGR image, frame index, stamp, clock, the monotonic time it is due) or None
-when the stream ended or stopped. File sources also notice when their path vanishes or is replaced.
+when the stream ended or stopped; ``due_of(k)`` says when frame k is due (paced sources) and ``skip()`` passes
+over a frame without retrieving it (the driver's load shedding). File sources also notice when their path
+vanishes or is replaced.
 """
 
 from __future__ import annotations
@@ -195,6 +197,19 @@ class CaptureSource:
         self.next_index += 1
         return grab
 
+    def due_of(self, index: int) -> int | None:
+        """When frame ``index`` is due (host monotonic ns): files are paced at ``fps``; live sources: None."""
+        if self.kind != "file":
+            return None
+        return self._anchor_mono + round((index - self._anchor_index) * 1e9 / self.fps)
+
+    def skip(self) -> bool:
+        """Pass over the next frame without retrieving it (no colour conversion, no copy); False at the end."""
+        if not self.cap.grab():
+            return False
+        self.next_index += 1
+        return True
+
     def vanished(self) -> bool:
         return self.watch is not None and self.watch.changed()
 
@@ -206,7 +221,7 @@ class PlaybackSource:
     """A video file played back by its stamp sidecar: stamps rebased (see :func:`rebase`), paced by them.
 
     Pacing: with an epoch at most :data:`EPOCH_CATCH_UP_S` in the past (or in the future), frame k is due at
-    host wall time stamp_k (late frames go at once, so a driver started late catches up without loss);
+    host wall time stamp_k (late frames go at once; the driver sheds those more than ``shed_after_s`` late);
     otherwise frame k is due (stamp_k - stamp_first) after opening.
     """
 
@@ -248,6 +263,19 @@ class PlaybackSource:
         grab.due_mono_ns = stamp + self._due_offset
         self.next_index += 1
         return grab
+
+    def due_of(self, index: int) -> int | None:
+        """When frame ``index`` is due (host monotonic ns); None past the last stamp."""
+        if index >= len(self.sidecar):
+            return None
+        return int(self.rebased.stamps_ns[index]) + self._due_offset
+
+    def skip(self) -> bool:
+        """Pass over the next frame without retrieving it (no colour conversion, no copy); False at the end."""
+        if self.next_index >= len(self.sidecar) or not self.cap.grab():
+            return False
+        self.next_index += 1
+        return True
 
     def vanished(self) -> bool:
         return self.watch.changed()

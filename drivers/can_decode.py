@@ -1,4 +1,4 @@
-"""Vehicle speed and yaw rate from CAN frames, decoded with cantools from a DBC.
+"""Vehicle speed and yaw rate from CAN frames, decoded with the signal definitions of a DBC (cantools).
 
 Toyota (11-bit ids): SPEED 0xB4 with its checksum verified, WHEEL_SPEEDS 0xAA (the mean of the four
 wheels), KINEMATICS 0x24 YAW_RATE when the DBC has it. J1939 (29-bit ids): CCVS1 WheelBasedVehicleSpeed
@@ -6,18 +6,24 @@ wheels), KINEMATICS 0x24 YAW_RATE when the DBC has it. J1939 (29-bit ids): CCVS1
 >= 0xFB00 is J1939's error / not-available indicator. Every frame gives one :class:`Outcome`; the driver
 counts the kinds (checksum, range, length: errors; unknown, other_source, not_available, ignored: not).
 Speeds leave here in m/s, yaw rates in rad/s counter-clockwise positive.
+
+Only the configured messages are decoded, and of them only the signals used: cantools parses the DBC and a
+:class:`SignalReader` reads one signal's bits straight from the payload (what cantools' ``decode`` gives for
+that signal, without decoding the others; ``tests/test_can_decode.py`` checks them against cantools).
+``route(can_id, extended)`` gives the handler of a frame id once (the driver keeps it by id), and
+``can_filters()`` the python-can filters that let only the configured messages through.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Literal, cast
+from typing import Literal, NamedTuple
 
 import cantools
+from can.typechecking import CanFilter
 from cantools.database.can import Database, Signal
 from cantools.database.can import Message as DbcMessage
 
@@ -36,14 +42,15 @@ TOYOTA_YAW = "KINEMATICS"
 WHEEL_SIGNALS = ("WHEEL_SPEED_FL", "WHEEL_SPEED_FR", "WHEEL_SPEED_RL", "WHEEL_SPEED_RR")
 CCVS1_PGN = 65265
 CCVS1_SPEED = "WheelBasedVehicleSpeed"
+STANDARD_MASK = 0x7FF
+PGN_MASK = 0x3FFFF << 8  # the bits of a 29-bit id that hold a PDU2 PGN (CCVS1 0xFEF1 is PDU2)
 
 
 class DbcError(ValueError):
     """A DBC that cannot be loaded or lacks a message the protocol needs (names the file and the message)."""
 
 
-@dataclass(frozen=True)
-class Outcome:
+class Outcome(NamedTuple):
     """What one frame gave: a speed (m/s), a yaw rate (rad/s), or why it gave nothing."""
 
     kind: OutcomeKind
@@ -55,6 +62,9 @@ class Outcome:
 
 UNKNOWN = Outcome("unknown")
 IGNORED = Outcome("ignored")
+
+Payload = bytes | bytearray
+Handler = Callable[[Payload], Outcome]  # the decoding of one frame id's payloads
 
 
 def dbc_path(spec: str) -> Path:
@@ -96,16 +106,59 @@ def j1939_not_available(raw: int, length: int) -> bool:
     return length >= 8 and raw >= 0xFB << (length - 8)
 
 
-def _in_range(sig: Signal, value: float) -> bool:
-    """Inside the DBC's [min|max], give or take half a step (DBC limits are rounded: 250.996 for 0xFAFF/256)."""
-    lo, hi = sig.minimum, sig.maximum
-    slack = abs(float(sig.scale)) / 2
-    return (lo is None or value >= lo - slack) and (hi is None or value <= hi + slack)
+class SignalReader:
+    """One plain integer signal of a DBC message, read from a payload of the message's length.
 
+    The raw value is the signal's bits of the payload taken as one integer (big-endian for Motorola signals,
+    whose DBC start bit is the most significant bit in sawtooth numbering; little-endian for Intel ones, whose
+    start bit is the least significant), two's complement when signed; the scaled value is cantools'
+    ``raw * scale + offset``. ``lo``/``hi`` are the DBC's [min|max] widened by half a step (DBC limits are
+    rounded: 250.996 for 0xFAFF/256), infinite when the DBC gives none.
+    """
 
-def _signals(msg: DbcMessage, data: bytes | bytearray, scaling: bool = True) -> Mapping[str, float]:
-    """cantools' decode of a plain (not multiplexed) message, choices not applied."""
-    return cast("Mapping[str, float]", msg.decode(bytes(data), decode_choices=False, scaling=scaling))
+    __slots__ = ("big_endian", "bits", "hi", "length", "lo", "mask", "name", "offset", "scale", "shift", "sign_bit")
+
+    def __init__(self, msg: DbcMessage, sig: Signal, path: str = "") -> None:
+        where = f"DBC {path}: {msg.name}.{sig.name}"
+        if sig.is_float or sig.multiplexer_ids or sig.is_multiplexer:
+            raise DbcError(f"{where}: float and multiplexed signals are not supported")
+        bits = 8 * msg.length
+        self.name = sig.name
+        self.bits = sig.length
+        self.length = msg.length
+        self.big_endian = sig.byte_order == "big_endian"
+        if self.big_endian:
+            msb = (sig.start // 8) * 8 + (7 - sig.start % 8)  # the MSB's position counted from the first bit sent
+            self.shift = bits - msb - sig.length
+        else:
+            self.shift = sig.start
+        if self.shift < 0 or self.shift + sig.length > bits:
+            raise DbcError(f"{where}: bits outside the message's {msg.length} bytes")
+        self.mask = (1 << sig.length) - 1
+        self.sign_bit = 1 << (sig.length - 1) if sig.is_signed else 0
+        conv = sig.conversion
+        self.scale: float = conv.scale
+        self.offset: float = conv.offset
+        slack = abs(float(sig.scale)) / 2
+        self.lo = -math.inf if sig.minimum is None else sig.minimum - slack
+        self.hi = math.inf if sig.maximum is None else sig.maximum + slack
+
+    def raw(self, data: Payload) -> int:
+        """The raw value (``data`` has the message's length)."""
+        value = (int.from_bytes(data, "big" if self.big_endian else "little") >> self.shift) & self.mask
+        if self.sign_bit and value & self.sign_bit:
+            value -= self.sign_bit << 1
+        return value
+
+    def scaled(self, raw: int) -> float:
+        return raw * self.scale + self.offset
+
+    def read(self, data: Payload) -> float:
+        """The scaled value, as cantools' decode gives it."""
+        return self.raw(data) * self.scale + self.offset
+
+    def in_range(self, value: float) -> bool:
+        return self.lo <= value <= self.hi
 
 
 def _message(db: Database, name: str, path: str) -> DbcMessage:
@@ -113,6 +166,22 @@ def _message(db: Database, name: str, path: str) -> DbcMessage:
         return db.get_message_by_name(name)
     except KeyError:
         raise DbcError(f"DBC {path} has no message {name}") from None
+
+
+def _signal(msg: DbcMessage, name: str, path: str) -> SignalReader:
+    try:
+        return SignalReader(msg, msg.get_signal_by_name(name), path)
+    except KeyError:
+        raise DbcError(f"DBC {path}: {msg.name} has no signal {name}") from None
+
+
+def _length_error(msg: DbcMessage, can_id: int, data: Payload, extended: bool = False) -> Outcome:
+    where = f"0x{can_id:08X}" if extended else f"0x{can_id:X}"
+    return Outcome("length", detail=f"{msg.name} {where}: {len(data)} bytes, DBC says {msg.length}")
+
+
+def _ignored(_data: Payload) -> Outcome:
+    return IGNORED
 
 
 class ToyotaDecoder:
@@ -123,65 +192,73 @@ class ToyotaDecoder:
         self.wheels = _message(db, TOYOTA_WHEELS, path)
         self.source = source
         self.yaw: DbcMessage | None = None
+        self._yaw_sig: SignalReader | None = None
         try:
             self.yaw = db.get_message_by_name(TOYOTA_YAW)
-            self.yaw.get_signal_by_name("YAW_RATE")
+            self._yaw_sig = SignalReader(self.yaw, self.yaw.get_signal_by_name("YAW_RATE"), path)
         except KeyError:
             self.yaw = None
-        self._speed_sig = self.speed.get_signal_by_name("SPEED")
+        self._speed_sig = _signal(self.speed, "SPEED", path)
         self._has_checksum = any(s.name == "CHECKSUM" for s in self.speed.signals)
-        self._wheel_sigs = [self.wheels.get_signal_by_name(n) for n in WHEEL_SIGNALS]
-        self._ids: dict[int, str] = {self.speed.frame_id: TOYOTA_SPEED, self.wheels.frame_id: TOYOTA_WHEELS}
+        self._wheel_sigs = [_signal(self.wheels, n, path) for n in WHEEL_SIGNALS]
+        chosen = self.speed if source == TOYOTA_SPEED else self.wheels
+        self._handlers: dict[int, Handler] = {self.speed.frame_id: _ignored, self.wheels.frame_id: _ignored}
+        self._handlers[chosen.frame_id] = self._decode_speed if source == TOYOTA_SPEED else self._decode_wheels
+        self._used = [self.speed.frame_id, self.wheels.frame_id]  # the other one is counted as ignored
         if self.yaw is not None:
-            self._ids[self.yaw.frame_id] = TOYOTA_YAW
+            self._handlers[self.yaw.frame_id] = self._decode_yaw
+            self._used.append(self.yaw.frame_id)
+        self._speed_name = f"{self.speed.name}.SPEED"
+        self._wheels_name = f"{self.wheels.name}.mean"
+        self._yaw_name = "" if self.yaw is None else f"{self.yaw.name}.YAW_RATE"
 
-    def decode(self, can_id: int, data: bytes | bytearray, extended: bool) -> Outcome:
-        which = None if extended else self._ids.get(can_id)
-        if which is None:
-            return UNKNOWN
-        if which == TOYOTA_YAW:
-            return self._decode_yaw(data)
-        if which != self.source:
-            return IGNORED
-        if which == TOYOTA_SPEED:
-            return self._decode_speed(data)
-        return self._decode_wheels(data)
+    def route(self, can_id: int, extended: bool) -> Handler | None:
+        """The handler of a frame id's payloads; None for an id this protocol does not know."""
+        return None if extended else self._handlers.get(can_id)
 
-    def _decode_speed(self, data: bytes | bytearray) -> Outcome:
+    def can_filters(self) -> list[CanFilter]:
+        """python-can filters passing the Toyota messages: SPEED, WHEEL_SPEEDS (the one not configured is counted
+        as ignored, not decoded) and the yaw rate."""
+        return [{"can_id": i, "can_mask": STANDARD_MASK, "extended": False} for i in self._used]
+
+    def decode(self, can_id: int, data: Payload, extended: bool) -> Outcome:
+        handler = self.route(can_id, extended)
+        return UNKNOWN if handler is None else handler(data)
+
+    def _decode_speed(self, data: Payload) -> Outcome:
         msg = self.speed
         if len(data) != msg.length:
-            return Outcome("length", detail=f"{msg.name} 0x{msg.frame_id:X}: {len(data)} bytes, DBC says {msg.length}")
+            return _length_error(msg, msg.frame_id, data)
         if self._has_checksum:
             expect = toyota_checksum(msg.frame_id, data)
             if data[-1] != expect:
                 return Outcome(
                     "checksum", detail=f"{msg.name} 0x{msg.frame_id:X}: checksum 0x{data[-1]:02X} != 0x{expect:02X}"
                 )
-        kmh = float(_signals(msg, data)["SPEED"])
-        if not _in_range(self._speed_sig, kmh):
+        sig = self._speed_sig
+        kmh = float(sig.read(data))
+        if not sig.lo <= kmh <= sig.hi:
             return Outcome("range", detail=f"{msg.name}.SPEED {kmh} km/h outside the DBC range")
-        return Outcome("speed", speed_mps=kmh / KMH_PER_MPS, signal=f"{msg.name}.SPEED")
+        return Outcome("speed", kmh / KMH_PER_MPS, None, self._speed_name)
 
-    def _decode_wheels(self, data: bytes | bytearray) -> Outcome:
+    def _decode_wheels(self, data: Payload) -> Outcome:
         msg = self.wheels
         if len(data) != msg.length:
-            return Outcome("length", detail=f"{msg.name} 0x{msg.frame_id:X}: {len(data)} bytes, DBC says {msg.length}")
-        values = _signals(msg, data)
+            return _length_error(msg, msg.frame_id, data)
         total = 0.0
         for sig in self._wheel_sigs:
-            v = float(values[sig.name])
-            if not _in_range(sig, v):
+            v = float(sig.read(data))
+            if not sig.lo <= v <= sig.hi:
                 return Outcome("range", detail=f"{msg.name}.{sig.name} {v} km/h outside the DBC range")
             total += v
-        return Outcome("speed", speed_mps=total / len(self._wheel_sigs) / KMH_PER_MPS, signal=f"{msg.name}.mean")
+        return Outcome("speed", total / len(self._wheel_sigs) / KMH_PER_MPS, None, self._wheels_name)
 
-    def _decode_yaw(self, data: bytes | bytearray) -> Outcome:
-        msg = self.yaw
-        assert msg is not None
+    def _decode_yaw(self, data: Payload) -> Outcome:
+        msg, sig = self.yaw, self._yaw_sig
+        assert msg is not None and sig is not None
         if len(data) != msg.length:
-            return Outcome("length", detail=f"{msg.name} 0x{msg.frame_id:X}: {len(data)} bytes, DBC says {msg.length}")
-        deg_s = float(_signals(msg, data)["YAW_RATE"])
-        return Outcome("yaw", yaw_rate_rps=math.radians(deg_s), signal=f"{msg.name}.YAW_RATE")
+            return _length_error(msg, msg.frame_id, data)
+        return Outcome("yaw", None, math.radians(float(sig.read(data))), self._yaw_name)
 
 
 class J1939Decoder:
@@ -192,27 +269,38 @@ class J1939Decoder:
         if CCVS1_PGN not in by_pgn:
             raise DbcError(f"DBC {path} has no message with PGN {CCVS1_PGN} (CCVS1)")
         self.ccvs1 = by_pgn[CCVS1_PGN]
-        try:
-            self._sig = self.ccvs1.get_signal_by_name(CCVS1_SPEED)
-        except KeyError:
-            raise DbcError(f"DBC {path}: {self.ccvs1.name} has no signal {CCVS1_SPEED}") from None
+        self._sig = _signal(self.ccvs1, CCVS1_SPEED, path)
         self.source_address = source_address
+        self._signal_name = f"{self.ccvs1.name}.{CCVS1_SPEED}"
 
-    def decode(self, can_id: int, data: bytes | bytearray, extended: bool) -> Outcome:
+    def route(self, can_id: int, extended: bool) -> Handler | None:
+        """The handler of a frame id's payloads; None for an id that is not CCVS1."""
         if not extended or j1939_pgn(can_id) != CCVS1_PGN:
-            return UNKNOWN
+            return None
         if can_id & 0xFF != self.source_address:
-            return Outcome("other_source", detail=f"CCVS1 from source address 0x{can_id & 0xFF:02X}")
+            other = Outcome("other_source", detail=f"CCVS1 from source address 0x{can_id & 0xFF:02X}")
+            return lambda _data: other
+        return lambda data: self._decode(can_id, data)
+
+    def can_filters(self) -> list[CanFilter]:
+        """A python-can filter passing CCVS1 of every priority and source address (other sources are counted)."""
+        return [{"can_id": CCVS1_PGN << 8, "can_mask": PGN_MASK, "extended": True}]
+
+    def decode(self, can_id: int, data: Payload, extended: bool) -> Outcome:
+        handler = self.route(can_id, extended)
+        return UNKNOWN if handler is None else handler(data)
+
+    def _decode(self, can_id: int, data: Payload) -> Outcome:
         msg, sig = self.ccvs1, self._sig
         if len(data) != msg.length:
-            return Outcome("length", detail=f"{msg.name} 0x{can_id:08X}: {len(data)} bytes, DBC says {msg.length}")
-        raw = int(_signals(msg, data, scaling=False)[sig.name])
-        if j1939_not_available(raw, sig.length):
+            return _length_error(msg, can_id, data, extended=True)
+        raw = sig.raw(data)
+        if j1939_not_available(raw, sig.bits):
             return Outcome("not_available", detail=f"{msg.name}.{sig.name} raw 0x{raw:X}")
-        kmh = float(cast("float", sig.conversion.raw_to_scaled(raw, decode_choices=False)))
-        if not _in_range(sig, kmh):
+        kmh = float(sig.scaled(raw))
+        if not sig.lo <= kmh <= sig.hi:
             return Outcome("range", detail=f"{msg.name}.{sig.name} {kmh} km/h outside the DBC range")
-        return Outcome("speed", speed_mps=kmh / KMH_PER_MPS, signal=f"{msg.name}.{sig.name}")
+        return Outcome("speed", kmh / KMH_PER_MPS, None, self._signal_name)
 
 
 Decoder = ToyotaDecoder | J1939Decoder

@@ -12,7 +12,9 @@ from datapath import test_data
 
 from drivers.can_decode import (
     CCVS1_PGN,
+    DbcError,
     J1939Decoder,
+    SignalReader,
     ToyotaDecoder,
     j1939_not_available,
     j1939_pgn,
@@ -194,3 +196,79 @@ def test_generated_ccvs1_other_priority_and_source_matches_cantools() -> None:
     assert dec.decode(0x18FEF147, bytes(8), True).kind == "other_source"
     assert dec.decode(0x18FEF121, bytes(7), True).kind == "length"
     assert dec.decode(0x0F1, bytes(8), False).kind == "unknown"
+
+
+def _plain_signals(db: cantools.database.can.Database) -> list[tuple[cantools.database.can.Message, str]]:
+    """Every integer signal of the messages that are not multiplexed and that cantools itself can decode."""
+    out = []
+    for m in db.messages:
+        try:
+            m.decode(bytes(m.length), decode_choices=False)
+        except cantools.database.DecodeError:
+            continue  # opendbc has a few messages whose signals reach past their length
+        if not m.is_multiplexed():
+            out.extend((m, sig.name) for sig in m.signals if not sig.is_float)
+    return out
+
+
+@pytest.mark.parametrize(
+    "dbc", ["builtin:toyota", "builtin:j1939", *OPENDBC_FILES, "CSS-Electronics-SAE-J1939-DEMO.dbc"]
+)
+def test_signal_reader_gives_what_cantools_decodes_for_every_plain_signal(dbc: str) -> None:
+    db = (
+        load_dbc(dbc)
+        if dbc.startswith("builtin:")
+        else cantools.database.load_file(str(test_data("can", dbc)), strict=False)
+    )
+    assert isinstance(db, cantools.database.can.Database)
+    pairs = _plain_signals(db)
+    assert len(pairs) >= (100 if dbc in OPENDBC_FILES else 6 if dbc == "builtin:toyota" else 1)
+    rng = random.Random(21)
+    signed = big = little = 0
+    for msg, name in pairs:
+        sig = msg.get_signal_by_name(name)
+        reader = SignalReader(msg, sig)
+        signed += sig.is_signed
+        big += sig.byte_order == "big_endian"
+        little += sig.byte_order == "little_endian"
+        for k in range(60):
+            data = bytes([0xFF] * msg.length) if k == 0 else rng.randbytes(msg.length)
+            raw = msg.decode(data, decode_choices=False, scaling=False, allow_truncated=True)
+            scaled = msg.decode(data, decode_choices=False, scaling=True, allow_truncated=True)
+            assert isinstance(raw, dict) and isinstance(scaled, dict)
+            assert reader.raw(data) == raw[name], (msg.name, name, data.hex())
+            assert reader.read(data) == scaled[name], (msg.name, name, data.hex())
+    if dbc in OPENDBC_FILES:
+        assert signed > 0 and big > 0  # Toyota: Motorola signals, some signed
+    if "j1939" in dbc.lower():
+        assert little > 0  # J1939: Intel signals
+
+
+def test_signal_reader_refuses_what_it_cannot_read() -> None:
+    db = load_dbc("builtin:toyota")
+    msg = db.get_message_by_name("SPEED")
+    sig = msg.get_signal_by_name("SPEED")
+    short = cantools.database.can.Message(frame_id=0xB4, name="SHORT", length=1, signals=[sig], strict=False)
+    with pytest.raises(DbcError, match=r"SHORT\.SPEED: bits outside the message's 1 bytes"):
+        SignalReader(short, sig, "x.dbc")
+
+
+def test_routes_and_filters_pass_only_the_configured_messages() -> None:
+    dec = ToyotaDecoder(load_dbc("builtin:toyota"))
+    assert dec.route(0x123, False) is None and dec.route(0xB4, True) is None
+    speed = dec.route(0xB4, False)
+    assert speed is not None and speed(speed_frame(3600)).speed_mps == 10.0
+    wheels = dec.route(0xAA, False)
+    assert wheels is not None and wheels(bytes(8)).kind == "ignored"  # known, not the configured source
+    assert {(f["can_id"], f["can_mask"], f["extended"]) for f in dec.can_filters()} == {
+        (0xB4, 0x7FF, False),
+        (0xAA, 0x7FF, False),
+        (0x24, 0x7FF, False),
+    }
+    j = J1939Decoder(load_dbc("builtin:j1939"), source_address=0x21)
+    (flt,) = j.can_filters()
+    for can_id, passes in ((0x0CFEF121, True), (0x18FEF147, True), (0x18FEF021, False), (0x18EA2100, False)):
+        assert ((can_id ^ flt["can_id"]) & flt["can_mask"] == 0) is passes, hex(can_id)
+        assert (j.route(can_id, True) is not None) is passes
+    other = j.route(0x18FEF147, True)
+    assert other is not None and other(bytes(8)).kind == "other_source"

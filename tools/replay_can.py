@@ -1,7 +1,9 @@
 """`pothole replay can FILE --interface I --channel C [--rate R]`: a CAN log back onto a bus.
 
-FILE is anything python-can's LogReader reads (candump .log, .asc, .blf, ...); frames are paced by
-MessageSync at their recorded times divided by --rate (gaps longer than --skip seconds are shortened).
+FILE is anything python-can's LogReader reads (candump .log, .asc, .blf, ...); frames are paced at their
+recorded times divided by --rate (as python-can's MessageSync does: gaps longer than --skip seconds are
+shortened) and sent in batches of the frames that are due together (one write to the fake adapter per batch,
+so a fast replay is not limited by a system call per frame).
 With ``--interface slcan`` and a channel path that does not exist, a fake slcan adapter
 (tools/slcan_adapter.py) is created on a pseudo-terminal with that path as its symlink; the path is printed
 on stdout and the frames are sent once the driver has opened the channel. Otherwise the frames are sent on
@@ -25,6 +27,9 @@ from tools.slcan_adapter import FakeSlcanAdapter
 
 log = logging.getLogger("tools.replay_can")
 
+BATCH_FRAMES = 256  # at most this many frames in one write
+SLEEP_MIN_S = 1e-4  # shorter waits are not slept
+
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="pothole replay can", description=__doc__.splitlines()[0])
@@ -46,7 +51,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 
 def frames(path: str, rate: float, limit: int | None, log_channel: str | None) -> Iterator[can.Message]:
-    """The log's frames with timestamps compressed by ``rate`` (so MessageSync plays them ``rate`` x faster)."""
+    """The log's frames with timestamps compressed by ``rate`` (so they play ``rate`` times faster)."""
     first: float | None = None
     n = 0
     for msg in can.LogReader(path):
@@ -61,8 +66,31 @@ def frames(path: str, rate: float, limit: int | None, log_channel: str | None) -
         yield msg
 
 
-def paced(msgs: Iterable[can.Message], skip_s: float, rate: float) -> Iterator[can.Message]:
-    return iter(can.MessageSync(msgs, timestamps=True, gap=0.0, skip=skip_s / rate))
+def paced(msgs: Iterable[can.Message], skip_s: float, max_frames: int = BATCH_FRAMES) -> Iterator[list[can.Message]]:
+    """The frames in batches, each yielded once its frames are due (frame k at the start + its timestamp's offset
+    from the first; a wait longer than ``skip_s`` is cut to ``skip_s``, as MessageSync's ``skip``)."""
+    start = time.perf_counter()
+    first: float | None = None
+    skipped = 0.0
+    batch: list[can.Message] = []
+    for msg in msgs:
+        if first is None:
+            first = msg.timestamp
+        wake = start + (msg.timestamp - skipped - first)
+        wait = wake - time.perf_counter()
+        if wait > skip_s:
+            skipped += wait - skip_s
+            wake -= wait - skip_s
+            wait = skip_s
+        if batch and (wait > SLEEP_MIN_S or len(batch) >= max_frames):
+            yield batch  # what is due goes out before the wait
+            batch = []
+            wait = wake - time.perf_counter()
+        if wait > SLEEP_MIN_S:
+            time.sleep(wait)
+        batch.append(msg)
+    if batch:
+        yield batch
 
 
 def main(argv: list[str]) -> int:
@@ -79,7 +107,7 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    source = paced(frames(args.file, args.rate, args.limit, args.log_channel), args.skip, args.rate)
+    source = paced(frames(args.file, args.rate, args.limit, args.log_channel), args.skip / args.rate)
     sent = 0
     t0 = time.monotonic()
     if args.interface == "slcan" and not Path(args.channel).exists():
@@ -92,24 +120,25 @@ def main(argv: list[str]) -> int:
                     log.error("nobody opened %s within %.1f s", adapter.link, args.wait_open_s)
                     return 1
             t0 = time.monotonic()
-            for msg in source:
+            for batch in source:
                 if stopping:
                     break
-                if not adapter.inject(msg):
+                if not adapter.inject_many(batch):
                     log.warning("host closed the channel; waiting for it to reopen")
                     if not adapter.wait_open(args.wait_open_s):
                         break
-                    adapter.inject(msg)
-                sent += 1
+                    adapter.inject_many(batch)
+                sent += len(batch)
             end = time.monotonic() + args.linger_s
             while not stopping and time.monotonic() < end:
                 time.sleep(0.05)
     else:
         with can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate) as bus:
-            for msg in source:
+            for batch in source:
                 if stopping:
                     break
-                bus.send(msg)
-                sent += 1
+                for msg in batch:
+                    bus.send(msg)
+                sent += len(batch)
     log.info("replayed frames=%d seconds=%.2f file=%s", sent, time.monotonic() - t0, args.file)
     return 0

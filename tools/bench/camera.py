@@ -1,8 +1,11 @@
 """Camera driver benchmarks: 1280x720 frames read from a video file and published on a real Zenoh bus.
 
 Each figure is per frame, beside the bare ``cv2.VideoCapture.read`` loop on the same file (the baseline) and
-the 33.3 ms frame period of a 30 FPS camera (the budget). Publishing goes from one Zenoh session to a
-subscriber in a second session over loopback TCP, as between the driver and a service.
+the 33.3 ms frame period of a 30 FPS camera (the budget). Publishing is the driver's own path
+(``make_frame`` + drivers/camera_publish.py ``FramePublisher``) from one Zenoh session to a subscriber in a
+second session, as between the driver and a service: through shared memory (the default) and, for
+``camera.publish_bgr8_no_shm``, over loopback TCP. ``cpu_ms_per_frame`` is the process's CPU time (every thread,
+Zenoh's and the in-process subscriber's included) per frame.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import msgspec
 import numpy as np
 
 from drivers.camera import make_frame
+from drivers.camera_publish import FramePublisher
 from drivers.camera_source import CaptureSource
 from edge.bus import Bus
 from edge.config import load_config, shipped_config_path
@@ -45,10 +49,11 @@ def _video(folder: Path) -> Path:
     return path
 
 
-def _buses() -> tuple[Bus, Bus]:
+def _buses(shared_memory: bool) -> tuple[Bus, Bus]:
     cfg = load_config(shipped_config_path())
     eps = {"bench-camera": f"tcp/127.0.0.1:{free_port()}", "bench-consumer": f"tcp/127.0.0.1:{free_port()}"}
-    cfg = msgspec.structs.replace(cfg, bus=msgspec.structs.replace(cfg.bus, endpoints=eps))
+    bus = msgspec.structs.replace(cfg.bus, endpoints=eps, shared_memory=shared_memory)
+    cfg = msgspec.structs.replace(cfg, bus=bus)
     return Bus(cfg, "bench-camera"), Bus(cfg, "bench-consumer")
 
 
@@ -69,13 +74,13 @@ def _per_frame(path: Path, step: Callable[[np.ndarray, int], None]) -> list[floa
     return samples
 
 
-def _publish_bench(encoding: str) -> BenchReport:
+def _publish_bench(name: str, encoding: str, shared_memory: bool) -> BenchReport:
     with tempfile.TemporaryDirectory() as tmp:
         path = _video(Path(tmp))
         baseline = stats(_per_frame(path, lambda img, k: None))
-        pub_bus, sub_bus = _buses()
+        pub_bus, sub_bus = _buses(shared_memory)
         try:
-            pub = pub_bus.publisher(KEY, CameraFrame, latest=True)
+            pub = FramePublisher(pub_bus, KEY)
             sub = sub_bus.subscribe(KEY, CameraFrame, latest=True)
             src = CaptureSource(str(path), "file", WIDTH, HEIGHT, 30.0)
             grab = src.read()
@@ -91,18 +96,22 @@ def _publish_bench(encoding: str) -> BenchReport:
             def step(img: np.ndarray, k: int) -> None:
                 grab.image, grab.frame_index, grab.stamp_ns = img, k, time.time_ns()
                 frame = make_frame(grab, encoding, 90, k, "bench", time.monotonic_ns())
-                pub.put(frame)
-                sizes.append(frame.image.nbytes)
+                sizes.append(pub.put(frame))
 
-            measured = stats(_per_frame(path, step))
+            cpu0 = time.process_time()
+            samples = _per_frame(path, step)
+            cpu_s = time.process_time() - cpu0
+            measured = stats(samples)
             time.sleep(0.3)
             received = sub.received - before
+            pub.close()
         finally:
             pub_bus.close()
             sub_bus.close()
     return BenchReport(
-        name=f"camera.publish_{encoding}",
-        what=f"read + {'JPEG encode (q90) + ' if encoding == 'jpeg' else ''}publish one {WIDTH}x{HEIGHT} frame",
+        name=name,
+        what=f"read + {'JPEG encode (q90) + ' if encoding == 'jpeg' else ''}publish one {WIDTH}x{HEIGHT} frame "
+        f"({'shared memory' if shared_memory else 'loopback TCP'})",
         measured=measured,
         baseline_name="bare cv2 VideoCapture.read loop on the same MJPG file",
         baseline=baseline,
@@ -111,7 +120,9 @@ def _publish_bench(encoding: str) -> BenchReport:
             "median / budget": round(measured.median / BUDGET_S, 3),
             "max publish rate (FPS)": round(1 / measured.median, 1),
             "bare read rate (FPS)": round(1 / baseline.median, 1),
+            "cpu_ms_per_frame (process, all threads)": round(1000 * cpu_s / measured.n, 2),
             "payload bytes per frame (median)": int(np.median(sizes)),
+            "shared_memory": shared_memory,
             "frames published": measured.n,
             "frames received (latest-wins subscriber)": received,
         },
@@ -120,9 +131,14 @@ def _publish_bench(encoding: str) -> BenchReport:
 
 @register("camera.publish_bgr8")
 def bench_publish_bgr8() -> BenchReport:
-    return _publish_bench("bgr8")
+    return _publish_bench("camera.publish_bgr8", "bgr8", shared_memory=True)
+
+
+@register("camera.publish_bgr8_no_shm")
+def bench_publish_bgr8_no_shm() -> BenchReport:
+    return _publish_bench("camera.publish_bgr8_no_shm", "bgr8", shared_memory=False)
 
 
 @register("camera.publish_jpeg")
 def bench_publish_jpeg() -> BenchReport:
-    return _publish_bench("jpeg")
+    return _publish_bench("camera.publish_jpeg", "jpeg", shared_memory=True)
