@@ -47,7 +47,7 @@ class BusConfig(Section):
     """
 
     endpoints: dict[str, str]
-    shared_memory: bool = False
+    shared_memory: bool = True  # Zenoh SHM between processes of this computer (peers without it get copies)
     shm_pool_bytes: int = 64 * 1024 * 1024
 
 
@@ -96,6 +96,10 @@ class CameraConfig(Section):
     playback_clock: Literal["gnss", "host", "device"] = "host"
     record_codec: Literal["MJPG", "FFV1"] = "MJPG"  # FFV1 is lossless (bigger, slower); MJPG is JPEG per frame
     record_queue_frames: int = 8  # frames waiting for the recorder before new ones are dropped (never blocks)
+    # a paced source (a file) more than this behind its frame times publishes only its newest due frame and
+    # counts the ones left out as shed (latest wins at the source; docs/camera.md)
+    shed_after_s: float = 0.25
+    publish_delay_s: float = 0.0  # tests only: a sleep after each publish, a computer too slow for the frame rate
 
 
 class GnssConfig(Section):
@@ -169,6 +173,10 @@ class FusionConfig(Section):
     # a recess returning this many times brighter than the road around it (median LiDAR intensity) is metal, a
     # drain grate or a cover, and not reported; 0 turns the test off (a LiDAR whose intensity is not calibrated)
     metal_brightness: float = 1.6
+    # detection runs behind the sweeps when the CPU is short (docs/fusion.md); the map keeps the road of the jobs
+    # still to run, up to this much road behind the vehicle: beyond, the oldest jobs are dropped (detection_overrun)
+    detection_backlog_m: float = 200.0
+    detect_delay_s: float = 0.0  # FOR TESTS ONLY: each detection job sleeps this long (detection slower than sweeps)
 
 
 class MonoConfig(Section):
@@ -191,8 +199,10 @@ class MonoConfig(Section):
     region_level: float = 0.35  # the pothole region: Z at least this (the deepest connected part)
     max_roi_px: int = 160  # ROIs larger than this (longest side) are worked on downscaled
     # motion depth (docs/mono.md)
-    baseline_m: float = 1.5  # distance driven between the two frames; the frame gap follows from the speed
-    max_gap_frames: int = 6
+    baseline_m: float = 1.5  # distance driven between the two frames: the earlier frame is chosen by it
+    max_baseline_m: float = 4.8  # ... and never further back than this (a 5 FPS camera at 50 mph: 4.5 m)
+    max_gap_frames: int = 6  # frames held as possible earlier frames: the newest max_gap_frames + 3
+    max_fps: float = 15.0  # frames processed per second at most (0: every frame); the others are shed by design
     flow_patch_px: int = 4  # cv2.DISOpticalFlow patch size and stride on the ROI
     flow_stride_px: int = 2
     # candidates without detector boxes: motion depth on the near road band, coarse
@@ -225,6 +235,8 @@ class TrackerConfig(Section):
     path_half_width_m: float = 1.5  # "in the driving path": |lateral offset| at most this
     pass_margin_m: float = 1.0  # a track is final once it is this far behind the rear axle ...
     late_observation_s: float = 3.0  # ... and was that for this long (data time): observations that arrive late
+    coverage_timeout_s: float = 30.0  # ... and every running pipeline's coverage watermark is past it, unless the
+    # watermark lies this far (data time) behind the tracker: that pipeline is no longer waited for (health degraded)
     view_min_x_m: float = 4.0  # the road the sensors see: x in [view_min_x_m, view_max_x_m] ...
     view_max_x_m: float = 15.0
     view_half_width_m: float = 2.5  # ... and |y| at most this

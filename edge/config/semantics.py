@@ -54,6 +54,9 @@ def check_semantics(cfg: Config) -> list[Problem]:
         if not 1 <= cam.jpeg_quality <= 100:
             out.append(Problem(f"camera.{name}.jpeg_quality", "must be in 1..100"))
         _positive(cam.reconnect_max_s, f"camera.{name}.reconnect_max_s", out)
+        _positive(cam.shed_after_s, f"camera.{name}.shed_after_s", out)
+        if cam.publish_delay_s < 0:
+            out.append(Problem(f"camera.{name}.publish_delay_s", "must be >= 0"))
         if cam.record_queue_frames < 1:
             out.append(Problem(f"camera.{name}.record_queue_frames", "must be >= 1"))
     for name, g in cfg.gnss.items():
@@ -93,6 +96,14 @@ def check_semantics(cfg: Config) -> list[Problem]:
                     f"{cfg.fusion.metal_brightness} must be 0 (off) or above 1 (brighter than the road)",
                 )
             )
+        if not cfg.fusion.detection_backlog_m >= 10.0:  # docs/fusion.md: a few strides of road at least
+            out.append(
+                Problem("fusion.detection_backlog_m", f"{cfg.fusion.detection_backlog_m} must be at least 10 (metres)")
+            )
+        if not cfg.fusion.detect_delay_s >= 0:
+            out.append(
+                Problem("fusion.detect_delay_s", f"{cfg.fusion.detect_delay_s} must be >= 0 (seconds; tests only)")
+            )
     if cfg.mono.enabled:
         if cfg.mono.camera not in cfg.camera:
             out.append(Problem("mono.camera", f"no camera named {cfg.mono.camera!r}"))
@@ -103,6 +114,21 @@ def check_semantics(cfg: Config) -> list[Problem]:
             out.append(Problem("mono.eta1", "thresholds must satisfy 0 < eta1 < eta2"))
         if cfg.mono.depth == "onnx" and not cfg.mono.depth_model:
             out.append(Problem("mono.depth_model", "required when mono.depth is 'onnx'"))
+        if not 0 < cfg.mono.baseline_m < cfg.mono.max_baseline_m:
+            out.append(Problem("mono.max_baseline_m", f"must exceed mono.baseline_m > 0 ({cfg.mono.baseline_m:g} m)"))
+        if not cfg.mono.max_fps >= 0:
+            out.append(Problem("mono.max_fps", f"must be >= 0 (0: every frame), got {cfg.mono.max_fps:g}"))
+    trk = cfg.tracker  # docs/queue.md: a pass is decided after late_observation_s and behind the coverage
+    if not trk.late_observation_s >= 0:
+        out.append(Problem("tracker.late_observation_s", f"must be >= 0, got {trk.late_observation_s}"))
+    if not trk.coverage_timeout_s > trk.late_observation_s:
+        out.append(
+            Problem(
+                "tracker.coverage_timeout_s",
+                f"{trk.coverage_timeout_s} must be above tracker.late_observation_s ({trk.late_observation_s}): "
+                "a pipeline's watermark is waited for at most this long (data time)",
+            )
+        )
     for i, target in enumerate(cfg.sync.targets):  # docs/sync.md; the URL is the outbox key of the target
         url = target.url
         if url.startswith(("postgresql://", "postgres://")):
