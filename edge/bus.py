@@ -287,12 +287,14 @@ class Publication(Generic[M]):
         )
         self.sent = 0
         self.bytes = 0
+        self.last_seq = -1  # the header seq of the newest message put (-1: none yet)
 
     def put(self, msg: M) -> None:
         if not isinstance(msg, self.cls):
             raise TypeError(f"{self.keyexpr} carries {self.cls.__name__}, not {type(msg).__name__}")
         data = encode(msg)
         self._pub.put(self._bus.payload(data))
+        self.last_seq = msg.seq
         self.sent += 1
         self.bytes += len(data)
 

@@ -163,6 +163,7 @@ class DetectionThread:
                 pipeline="fusion",
                 distance_m=round(mark.distance_m, 3),
                 behind_s=round(max(0.0, (newest_ns - mark.stamp_ns) / 1e9) if behind_s is None else behind_s, 3),
+                last_observation_seq=self.pub.last_seq,
             )
         )
         self.coverage_seq += 1

@@ -199,6 +199,7 @@ class MonoService:
                 pipeline="mono",
                 distance_m=0.0 if d is None else round(d, 3),
                 behind_s=round(behind, 3),
+                last_observation_seq=self.pub.last_seq,
             )
         )
         self.cov_seq += 1

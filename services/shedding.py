@@ -107,13 +107,15 @@ class FrameLedger:
         """The counters as health's RealTime; ``arrived``: every frame that reached the process so far, less those
         still waiting in the subscription while it runs (read the subscription's received count before its
         pending count, so it never overshoots), all of them at the end (never processed, they count as shed)."""
-        overwritten = max(self.overwritten, arrived - self.seen)
+        # frames that arrived after the last one taken out and were never taken (waiting at stop, or replaced by
+        # newer ones there): shed, and no part of the gaps between frames seen (so not set against the lost ones)
+        trailing = max(0, arrived - self.seen - self.overwritten)
         return RealTime(
             unit=self.unit,
-            received=self.seen + overwritten,  # = arrived, unless a frame came in while the caller counted
+            received=self.seen + self.overwritten + trailing,  # = arrived, unless a frame came in while counting
             processed=self.processed,
-            dropped=max(0, self.gaps - overwritten),
-            shed=self.paced + self.busy + overwritten,
+            dropped=self.dropped,
+            shed=self.paced + self.busy + self.overwritten + trailing,
             lag_s=round(self.lag_s, 4),
             lag_max_s=round(self.lag_max_s, 4),
             shedding=shedding,

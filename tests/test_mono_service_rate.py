@@ -129,11 +129,13 @@ def test_mono_at_5_fps_publishes_the_pothole_and_its_watermark(tmp_path: Path) -
     assert all(c.msg.pipeline == "mono" and c.msg.source == "service-mono" for c in covs)
     driven = traj.pose((due[-1] - EPOCH) / 1e9).s[0] - traj.pose((due[0] - EPOCH) / 1e9).s[0]
     assert abs((covs[-1].msg.distance_m - covs[0].msg.distance_m) - driven) < 0.02 * driven
-    # the final went out before the watermark of the first frame processed after the pothole left the view
+    # the final went out before the watermark of the first frame processed after the pothole left the view: that
+    # watermark names it (the tracker holds a watermark until the observation it names has come; Zenoh does not
+    # keep the order of two keys)
     bottom = MonoPipeline(cfg.mono, cfg.camera["front"]).final_x_m
     left = [c for c in covs if to_vehicle(traj, (c.msg.stamp_ns - EPOCH) / 1e9, p.cx, p.cy)[0] < bottom - 0.3]
     assert left, "the drive ends before the pothole leaves the view"
-    assert finals[0].arrival_mono_ns < left[0].arrival_mono_ns
+    assert left[0].msg.last_observation_seq >= finals[0].msg.seq
     # every frame counted: received = processed + shed, shed by design only, nothing dropped
     rt = last_health(healths).realtime
     assert last_health(healths).state == "stopping" and rt is not None

@@ -67,3 +67,13 @@ def test_a_restarted_driver_is_no_gap_and_frames_left_waiting_at_the_end_are_she
 
 def test_one_in() -> None:
     assert [one_in(x) for x in (1.0, 2.0, 2.96, 1.46, 6.04)] == ["1", "2", "3", "1.5", "6"]
+
+
+def test_frames_left_waiting_at_the_end_do_not_cancel_frames_lost_upstream() -> None:
+    led = FrameLedger()
+    led.saw([0], 1)
+    led.took(0, 0)
+    led.saw([2], 2)  # seq 1 never arrived
+    led.took(0, 0)
+    end = led.realtime(6, "")  # four more reached the subscription after seq 2 and were never taken out
+    assert (end.received, end.processed, end.shed, end.dropped) == (6, 2, 4, 1)

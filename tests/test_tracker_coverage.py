@@ -46,6 +46,12 @@ class Pipeline:
     stops_at_s: float | None = None
     resumes_at_s: float | None = None
     sent: list[int] = field(default_factory=list)  # the watermarks it published
+    # its observations reach the tracker this long after the watermarks published with them (Zenoh keeps the order
+    # of one key, not of two); ``names_seq``: its watermarks name the newest observation published before them
+    overtaken_s: float = 0.0
+    names_seq: bool = True
+    in_flight: list[tuple[float, Observation]] = field(default_factory=list)
+    last_seq: int = -1
 
     def publishes(self, t_s: float) -> bool:
         if self.stops_at_s is None or t_s < self.stops_at_s:
@@ -91,14 +97,18 @@ def drive(
             for k, (e, n) in enumerate(holes):
                 if j >= 0 and 4.0 <= n - seen_north <= 20.0:
                     status = "final" if n - seen_north < 5.5 else "provisional"
+                    p.last_seq += 1
                     o = observation(
                         int((start_s + j * DT_S) * S), seen_north, (e, n), track_id=k + 1, pipeline=p.name, seq=j
                     )
-                    eng.on_observation(msgspec.structs.replace(o, status=status))
+                    o = msgspec.structs.replace(o, status=status, seq=p.last_seq)
+                    p.in_flight.append((t_s + p.overtaken_s, o))
+            while p.in_flight and p.in_flight[0][0] <= t_s + 1e-9:
+                eng.on_observation(p.in_flight.pop(0)[1])
             if p.watermarks:
                 lag = p.lag_s if p.watermark_lag_s is None else p.watermark_lag_s
                 w = int((start_s + t_s - lag) * S)
-                eng.on_coverage(_coverage(p.name, w, i))
+                eng.on_coverage(_coverage(p.name, w, i, p.last_seq if p.names_seq else -1))
                 p.sent.append(w)
         eng.tick()
         if at is not None:
@@ -108,8 +118,32 @@ def drive(
     return eng
 
 
-def _coverage(pipeline: str, stamp_ns: int, seq: int) -> Coverage:
-    return Coverage(stamp_ns=stamp_ns, recv_mono_ns=0, seq=seq, source=f"service-{pipeline}", pipeline=pipeline)  # type: ignore[arg-type]
+def _coverage(pipeline: str, stamp_ns: int, seq: int, last_observation_seq: int = -1) -> Coverage:
+    return Coverage(
+        stamp_ns=stamp_ns,
+        recv_mono_ns=0,
+        seq=seq,
+        source=f"service-{pipeline}",
+        pipeline=pipeline,  # type: ignore[arg-type]
+        last_observation_seq=last_observation_seq,
+    )
+
+
+@pytest.mark.parametrize("names_seq", [True, False])
+def test_a_watermark_that_overtakes_its_observations_is_held_until_they_come(tmp_path: Path, names_seq: bool) -> None:
+    """Observations that reach the tracker 2 s after the watermarks published after them (no hold besides the
+    watermark: late_observation_s 0): the watermark names the newest observation it covers and waits for it, one
+    track per pothole; a watermark that names none is applied on arrival and closes tracks before their final
+    observations came (their previews dropped, a second track opened: the test can fail)."""
+    with Queue(str(tmp_path / "q.sqlite"), targets=[]) as q:
+        pipe = Pipeline("fusion", lag_s=1.0, overtaken_s=2.0, names_seq=names_seq)
+        eng = drive(engine(q, late_observation_s=0.0), [pipe], duration_s=14.0)
+        split = eng.counters.extra.get("unconfirmed_previews", 0)  # tracks closed before their final came
+        assert q.count() == 3
+        if names_seq:
+            assert split == 0 and eng.counters.stored == 3
+        else:
+            assert split > 0
 
 
 @pytest.mark.parametrize("watermarks", [True, False])

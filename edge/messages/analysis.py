@@ -57,7 +57,7 @@ class Coverage(Message, tag="Coverage"):
     """How far along the road a pipeline has finished looking (a watermark in data time).
 
     Every pothole the vehicle had passed by ``stamp_ns`` has had its final observation published before this
-    message (it travels on the pipeline's publisher with the observations' QoS, so it never overtakes them), or
+    message (``last_observation_seq`` names the newest: the tracker applies the watermark once it has received it), or
     never will have one. The tracker closes a track, and decides a known pothole "not seen", only behind every
     running pipeline's watermark, so a pipeline that runs late delays its records instead of splitting them.
     ``distance_m`` is the pipeline's odometry travel at ``stamp_ns``; ``behind_s`` how far the watermark lags the
@@ -67,3 +67,7 @@ class Coverage(Message, tag="Coverage"):
     pipeline: Literal["fusion", "mono"]
     distance_m: float = 0.0
     behind_s: float = 0.0
+    # the header seq of the newest observation the pipeline had published when it sent this (-1: none): Zenoh
+    # keeps the order of one publisher's messages, not of two keys', so the tracker holds a watermark until it
+    # has received that observation (or a later one)
+    last_observation_seq: int = -1

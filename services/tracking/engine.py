@@ -96,6 +96,8 @@ class TrackerEngine:
         self.writes = PendingWrites(self.health)
         self.known = KnownPotholes(tcfg, queue, self.health)
         self.coverage = CoverageWatermarks(tcfg.coverage_timeout_s)
+        self._newest_observation_seq: dict[str, int] = {}  # per pipeline, of those received (rejected ones too)
+        self._held_coverage: dict[str, list[Coverage]] = {}  # watermarks waiting for the observations they cover
         self._status = ""  # the degraded reason health was last given ("" when ok)
         self._track_points: list[tuple[int, float, float]] = []
         self._last_track_point_ns = 0
@@ -125,11 +127,29 @@ class TrackerEngine:
         self.synced = msg.synced
 
     def on_coverage(self, msg: Coverage) -> None:
-        """A pipeline's watermark. Give it only after every observation that arrived before it (the process
-        loop applies the watermarks after the observations buffered with them): it vouches for those."""
-        self.coverage.update(msg.pipeline, msg.stamp_ns)
+        """A pipeline's watermark. It vouches for the observations its pipeline had published when it sent it, up
+        to ``msg.last_observation_seq``, and Zenoh does not keep the order of two keys: it is held until that
+        observation (or a later one) has come. A tracker started late sees only later ones: no wait for the past."""
+        self._held_coverage.setdefault(msg.pipeline, []).append(msg)
+        self._apply_coverage(msg.pipeline)
+
+    def _apply_coverage(self, pipeline: str) -> None:
+        held = self._held_coverage.get(pipeline)
+        newest = self._newest_observation_seq.get(pipeline, -1)
+        while held and held[0].last_observation_seq <= newest:
+            self.coverage.update(pipeline, held.pop(0).stamp_ns)
 
     def on_observation(self, obs: Observation) -> None:
+        try:
+            self._track(obs)
+        finally:  # rejected or not, it has come: the watermarks held for it apply (after it is tracked)
+            self._newest_observation_seq[obs.pipeline] = max(
+                self._newest_observation_seq.get(obs.pipeline, -1), obs.seq
+            )
+            if self._held_coverage.get(obs.pipeline):
+                self._apply_coverage(obs.pipeline)
+
+    def _track(self, obs: Observation) -> None:
         problem = _invalid(obs)
         if problem:
             self.counters.rejected += 1
