@@ -278,6 +278,7 @@ class Publication(Generic[M]):
     def __init__(self, bus: Bus, keyexpr: str, cls: type[M], latest: bool) -> None:
         self.keyexpr = keyexpr
         self.cls = cls
+        self.latest = latest
         self._bus = bus
         self._pub = bus.session.declare_publisher(
             keyexpr,
@@ -293,7 +294,7 @@ class Publication(Generic[M]):
         if not isinstance(msg, self.cls):
             raise TypeError(f"{self.keyexpr} carries {self.cls.__name__}, not {type(msg).__name__}")
         data = encode(msg)
-        self._pub.put(self._bus.payload(data))
+        self._pub.put(self._bus.payload(data, block=not self.latest))
         self.last_seq = msg.seq
         self.sent += 1
         self.bytes += len(data)
@@ -310,26 +311,44 @@ class Bus:
         self.vehicle = cfg.vehicle.id
         self.process = process
         self.session = zenoh.open(zenoh_config(cfg, process))
+        # the shared-memory pool, made on the first large payload: a process that sends none maps none
         self._shm: Any = None
-        if cfg.bus.shared_memory:
-            from zenoh import shm
-
-            self._shm = shm.ShmProvider.default_backend(cfg.bus.shm_pool_bytes)
+        self._shm_wanted = cfg.bus.shared_memory
         self._closeables: list[Subscription[Any] | Publication[Any] | zenoh.LivelinessToken] = []
         self._closed = False
 
     @property
     def shared_memory(self) -> bool:
-        return self._shm is not None
+        """Whether large payloads go through shared memory (configured, and the pool could be made so far)."""
+        return self._shm_wanted
 
-    def payload(self, data: bytes) -> bytes | zenoh.ZBytes:
-        """``data`` as a Zenoh payload: in a shared-memory buffer when enabled and large, else as is."""
-        if self._shm is None or len(data) < SHM_THRESHOLD_BYTES:
+    def _pool(self) -> Any:
+        """The shared-memory pool, made now if need be; None when it cannot be (no /dev/shm, a limit): then
+        large payloads are copied, with one warning."""
+        if self._shm is None and self._shm_wanted:
+            from zenoh import shm
+
+            try:
+                self._shm = shm.ShmProvider.default_backend(self.cfg.bus.shm_pool_bytes)
+            except (zenoh.ZError, OSError, RuntimeError, ValueError) as exc:
+                self._shm_wanted = False
+                log.warning("shared memory unavailable (%s): large payloads are copied", exc)
+        return self._shm
+
+    def payload(self, data: bytes, *, block: bool = False) -> bytes | zenoh.ZBytes:
+        """``data`` as a Zenoh payload: in a shared-memory buffer when enabled and large, else as is. With the
+        pool full, ``block`` waits for buffers to come back (reliable streams); otherwise (latest-wins: frames,
+        scans) it does not wait and sends a copy."""
+        if not self._shm_wanted or len(data) < SHM_THRESHOLD_BYTES:
+            return data
+        pool = self._pool()
+        if pool is None:
             return data
         from zenoh import shm
 
+        policy = shm.BlockOn(shm.GarbageCollect()) if block else shm.GarbageCollect()
         try:
-            buf = self._shm.alloc(len(data), policy=shm.BlockOn(shm.GarbageCollect()))
+            buf = pool.alloc(len(data), policy=policy)
         except zenoh.ZError as exc:  # pool exhausted: fall back to a normal copy
             log.warning("shared memory allocation failed bytes=%d error=%s", len(data), exc)
             return data
@@ -392,6 +411,7 @@ class Bus:
             except zenoh.ZError as exc:
                 log.debug("undeclare failed: %s", exc)
         self.session.close()
+        self._shm = None  # the pool's segment is released with the provider
 
     def __enter__(self) -> Bus:
         return self
