@@ -208,5 +208,7 @@ def test_a_service_that_cannot_keep_up_sheds_says_so_and_counts_every_frame(tmp_
     assert final.state == "stopping" and rt is not None
     assert rt.received == bursts * per_burst, rt
     assert rt.received == rt.processed + rt.shed, rt
-    assert rt.dropped == bursts - 1, rt
+    # the holes: exactly counted when the service takes frames one at a time (tests/test_mono_shedding.py); a
+    # service this far behind takes several out at once and cannot always tell a hole from a replaced frame
+    assert rt.dropped <= bursts - 1, rt
     assert bursts <= rt.processed < rt.received / 2, rt

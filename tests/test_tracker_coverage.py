@@ -81,6 +81,7 @@ def drive(
     start_s: float = 0.0,
     at: Callable[[float], None] | None = None,
     flush: bool = True,
+    ticks: bool = True,
 ) -> TrackerEngine:
     """North from n=0 at V for ``duration_s`` of data time starting at ``start_s``; fixes and speed on time,
     each pipeline's observations and watermarks as it publishes them; a tick each step, ``at(t_s)`` after it."""
@@ -110,7 +111,8 @@ def drive(
                 w = int((start_s + t_s - lag) * S)
                 eng.on_coverage(_coverage(p.name, w, i, p.last_seq if p.names_seq else -1))
                 p.sent.append(w)
-        eng.tick()
+        if ticks:
+            eng.tick()
         if at is not None:
             at(t_s)
     if flush:
@@ -176,8 +178,9 @@ def test_a_pipeline_5_s_behind_its_sensors_gives_one_record_per_pothole_with_wat
 
 def test_a_track_is_held_until_the_watermark_passes_it_and_no_longer(tmp_path: Path) -> None:
     """One pothole, fusion 8 s behind with watermarks: the observations reach the tracker from 8.8 s (the pothole
-    20 m ahead at 0.8 s), the vehicle long past it, so the track is passed as it opens; it is written once the
-    watermark (t - 8 s) reaches that moment, at 16.8 s, not after the 3 s hold alone (11.8 s)."""
+    20 m ahead at 0.8 s), the vehicle long past it, so the track is passed as it opens. The pass is dated when the
+    vehicle went 1 m past the pothole (2.3 s of data time), and the track is written once the watermark (t - 8 s)
+    reaches that moment, at 10.4 s: not when the tick noticed it plus the lag (16.8 s), and not at once."""
     steps: list[tuple[float, int, int]] = []
     with Queue(str(tmp_path / "q.sqlite"), targets=[]) as q:
         eng = engine(q)
@@ -190,7 +193,7 @@ def test_a_track_is_held_until_the_watermark_passes_it_and_no_longer(tmp_path: P
         )
         opened_s = next(t for t, tracks, _ in steps if tracks)
         written_s = next(t for t, _, n in steps if n)
-        assert abs(opened_s - 8.8) < 0.05 and abs(written_s - 16.8) < 0.05, (opened_s, written_s)
+        assert abs(opened_s - 8.8) < 0.05 and abs(written_s - 10.4) < 0.05, (opened_s, written_s)
         eng.flush()
         assert q.count() == 1 and eng.counters.stored == 1
 
@@ -315,3 +318,14 @@ def test_the_tracker_process_waits_for_the_watermark_it_receives_over_zenoh(tmp_
     with Queue(cfg.queue.path, readonly=True) as q:
         (p,) = list(q.potholes())
         assert (p.uuid, p.passes_seen, p.passes_not_seen, p.status) == (stored, 2, 0, "active")
+
+
+def test_a_tracker_that_ticks_only_after_the_whole_drive_dates_each_pass_when_it_happened(tmp_path: Path) -> None:
+    """A tracker busy catching up takes the whole drive in before its first tick (data time stands still after
+    it): each pass is dated when the vehicle went past, not when the tick noticed, so the tracks passed long enough
+    ago close at that tick instead of waiting for data time that never comes."""
+    with Queue(str(tmp_path / "q.sqlite"), targets=[]) as q:
+        eng = drive(engine(q), [Pipeline("fusion")], duration_s=12.0, ticks=False, flush=False)
+        eng.tick()
+        # at 12 s the vehicle is 160 m up the road: the potholes at 30, 60 and 95 m were passed 3.5 s ago or more
+        assert eng.counters.stored == 3 and q.count() == 3

@@ -260,10 +260,11 @@ class TrackerEngine:
         self._watch_coverage()
         done: list[int] = []
         for t in self.assoc.tracks.values():
-            if pose.to_vehicle(t.east_m, t.north_m)[0] >= -self.cfg.pass_margin_m or not self._fixes_cover(t):
+            x = pose.to_vehicle(t.east_m, t.north_m)[0]
+            if x >= -self.cfg.pass_margin_m or not self._fixes_cover(t):
                 continue
-            if t.passed_ns is None:
-                t.passed_ns = self.now_ns
+            if t.passed_ns is None:  # when it went past the margin, not when this tick noticed
+                t.passed_ns = pose.passed_at(-x - self.cfg.pass_margin_m)
             # open a while longer: an observation of it can still be on its way (a service lagging its sensors
             # publishes what it saw seconds ago); it joins this track instead of opening a duplicate record
             if self._decidable(t.passed_ns):

@@ -143,9 +143,10 @@ class KnownPotholes:
                 if spec is not None:
                     k.alerted = True
                     out.append(KnownAlert(spec, (k.pothole.lat_deg, k.pothole.lon_deg)))
-            if x < -(c.pass_margin_m + c.gate_m + 1.0):
-                if k.passed_ns is None:
-                    k.passed_ns = now_ns
+            behind = -x - (c.pass_margin_m + c.gate_m + 1.0)
+            if behind > 0:
+                if k.passed_ns is None:  # when it went that far behind, not when this tick noticed
+                    k.passed_ns = pose.passed_at(behind)
                 if not decidable(k.passed_ns):
                     continue  # the tracks that may claim it are held open as long (late observations)
                 if k.in_view and k.pothole.uuid not in self.claimed and not open_track_near(k.east_m, k.north_m):

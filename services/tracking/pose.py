@@ -34,6 +34,12 @@ class Pose:
         s, c = math.sin(self.heading_rad), math.cos(self.heading_rad)
         return self.east_m + x * s - y * c, self.north_m + x * c + y * s
 
+    def passed_at(self, behind_m: float) -> int:
+        """When (data time) the vehicle was ``behind_m`` metres further back on its way: the moment a point now that
+        far past a line crossed it. Whenever a tick happens to look (a tracker busy catching up ticks late), the pass
+        is dated when it happened; a stopped vehicle counts as 1 m/s (the estimate stays bounded)."""
+        return self.t_ns - int(max(0.0, behind_m) / max(self.speed_mps, 1.0) * 1e9)
+
     def to_vehicle(self, east: float, north: float) -> tuple[float, float]:
         de, dn = east - self.east_m, north - self.north_m
         s, c = math.sin(self.heading_rad), math.cos(self.heading_rad)
