@@ -34,13 +34,12 @@ from edge.messages import Array, CameraFrame, DetectionBoxes
 from edge.messages.frame_decode import FrameDecodeError, frame_image
 from edge.processes import process_name
 from edge.runtime import Process, run_process
-from services.shedding import FrameLedger
+from services.shedding import IDLE_S, FrameLedger, service_state
 
 log = logging.getLogger("services.detector")
 
 PROCESS = process_name("detector")
 RECV_TIMEOUT_S = 0.2
-IDLE_S = 2.0  # no frame for this long: nothing is being shed now (the camera stopped or is reconnecting)
 
 
 class DetectorService:
@@ -99,13 +98,9 @@ class DetectorService:
             f"{self.mode()}; {self.median_ms():.1f} ms per run; frames received {rt.received}, processed "
             f"{rt.processed}, skipped {rt.shed}, dropped {rt.dropped}" + (f"; {shedding}" if shedding else "")
         )
-        idle = now - self.last_frame_mono
-        if idle > IDLE_S:
-            self.proc.health.set_state("ok", f"{text}; no frame for {idle:.0f} s")
-        elif self.ledger.behind():
-            self.proc.health.set_state("degraded", f"cannot keep up with the camera: {text}; raise detector.every_k")
-        else:
-            self.proc.health.set_state("ok", text)
+        self.proc.health.set_state(
+            *service_state(self.ledger, now - self.last_frame_mono, text, "raise detector.every_k")
+        )
         self.proc.health.set_realtime(rt)
 
     def take(self, batch: list[CameraFrame]) -> None:

@@ -31,13 +31,12 @@ from edge.runtime import Process, run_process
 from services.mono_pipeline.depth_source import DepthError
 from services.mono_pipeline.observation import to_observation
 from services.mono_pipeline.pipeline import MonoPipeline
-from services.shedding import FrameLedger
+from services.shedding import IDLE_S, FrameLedger, service_state
 
 log = logging.getLogger("services.mono")
 
 PROCESS = process_name("mono")
 RECV_TIMEOUT_S = 0.2
-IDLE_S = 2.0  # no frame for this long: nothing is being shed now (the camera stopped or is reconnecting)
 BOX_WAIT_S = 0.05  # how long a frame waits for its detector boxes when the detector is running
 PACE_TOLERANCE = 0.75  # a frame is due this fraction of 1 / max_fps after the last one processed (camera jitter)
 
@@ -225,13 +224,7 @@ class MonoService:
             f"depth {self.pipe.cfg.depth}, ROIs from {rois}, {self.median_ms():.0f} ms per frame, "
             f"{len(self.pipe.tracks.tracks)} tracks; {self.counts()}" + (f"; {shedding}" if shedding else "")
         )
-        idle = now - self.last_frame_mono
-        if idle > IDLE_S:
-            self.proc.health.set_state("ok", f"{text}; no frame for {idle:.0f} s")
-        elif self.ledger.behind():
-            self.proc.health.set_state("degraded", f"cannot keep up with the camera: {text}")
-        else:
-            self.proc.health.set_state("ok", text)
+        self.proc.health.set_state(*service_state(self.ledger, now - self.last_frame_mono, text))
         self.proc.health.set_realtime(self.ledger.realtime(self.arrived(), shedding))
 
     def loop(self) -> None:

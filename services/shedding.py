@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Literal
 
-from edge.messages.health import RealTime
+from edge.messages.health import HealthState, RealTime
 
 ShedReason = Literal["paced", "busy"]
 BEHIND_FRACTION = 0.2  # busy shedding of more than this share of the recent frames: the service is behind
@@ -120,3 +120,16 @@ class FrameLedger:
             lag_max_s=round(self.lag_max_s, 4),
             shedding=shedding,
         )
+
+
+IDLE_S = 2.0  # no frame for this long: nothing is being shed now (the camera stopped or is reconnecting)
+
+
+def service_state(ledger: FrameLedger, idle_s: float, text: str, hint: str = "") -> tuple[HealthState, str]:
+    """A camera service's health state and status: ok while idle (no frame for IDLE_S) or keeping up, degraded
+    while shedding because it is busy (``hint``: what the operator can do about it)."""
+    if idle_s > IDLE_S:
+        return "ok", f"{text}; no frame for {idle_s:.0f} s"
+    if ledger.behind():
+        return "degraded", f"cannot keep up with the camera: {text}" + (f"; {hint}" if hint else "")
+    return "ok", text
